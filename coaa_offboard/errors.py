@@ -1,0 +1,69 @@
+"""The project's exceptions, one small hierarchy.
+
+::
+
+    CoaaError
+    ├── ConfigError            a file or option the user gave is wrong (exit code 2)
+    │   └── MissionError       a mission file failed validation
+    ├── SensorError            sensor data missing, stale or malformed
+    │   └── PayloadError       a scan payload could not be decoded
+    └── FlightError            the flight could not be carried out
+        ├── ConnectionTimeout  no autopilot answered in time
+        ├── PreflightError     health never became OK
+        ├── ArmingDenied       the vehicle refused to arm
+        ├── OffboardRejected   the vehicle refused OFFBOARD
+        ├── ModeTakenAway      the pilot (or a failsafe) switched mode during the flight
+        └── LinkLost           the MAVLink link went silent
+
+Expected outcomes of the algorithm ("no path") are values, not exceptions.
+"""
+
+from __future__ import annotations
+
+
+class CoaaError(Exception):
+    """Base of every error this project raises on purpose."""
+
+
+class ConfigError(CoaaError):
+    """A configuration or input file is invalid."""
+
+
+class MissionError(ConfigError):
+    """A mission file failed validation; the message names file, field and expectation."""
+
+
+class SensorError(CoaaError):
+    """Sensor data is missing, stale or malformed."""
+
+
+class PayloadError(SensorError):
+    """A sensor payload could not be decoded."""
+
+
+class FlightError(CoaaError):
+    """The flight could not be carried out."""
+
+
+class ConnectionTimeout(FlightError):
+    """No autopilot answered within the timeout."""
+
+
+class PreflightError(FlightError):
+    """Vehicle health did not become OK within the timeout."""
+
+
+class ArmingDenied(FlightError):
+    """The vehicle refused to arm."""
+
+
+class OffboardRejected(FlightError):
+    """The vehicle refused to switch to OFFBOARD."""
+
+
+class ModeTakenAway(FlightError):
+    """The flight mode was changed away from OFFBOARD by the pilot or a failsafe."""
+
+
+class LinkLost(FlightError):
+    """The MAVLink link went silent."""
