@@ -1,0 +1,219 @@
+"""Obstacle avoidance of COAA*: the closest-obstacle vector field, Eqs. 2-11 of the paper.
+
+Source: "Optimized Autonomous UAV Design with Obstacle Avoidance Capability" (COAA*),
+section "Obstacle Avoidance". Interpretations of the garbled equations are in
+docs/algorithm.md; the short version:
+
+* Eq. 4: u_T2P points from the UAV to the target (the formula, not the name).
+* Eq. 5: theta_i is the signed angle from u_P2O_i to u_O2T_i, wrapped to (-pi, pi]. The
+  paper's atan2(x, y) measures angles clockwise; with the usual atan2(y, x) the sign flips,
+  so the branches of Eq. 6 are swapped accordingly: the vehicle turns perpendicular to the
+  obstacle direction, *towards the side the target is on*.
+* Eq. 6: |theta_i| >= pi/2 (the obstacle is not between UAV and target): head for the target.
+* Eq. 7: each heading is weighted by the *other* obstacle's distance, so the closer dominates.
+* Eq. 9: u_-H2T is the unit vector pointing away from the closest obstacle, -u_P2O_1.
+* Eq. 10: V_a = V_max / (1 + exp(k (D_prox - D_1))), V_max/2 at D_1 = D_prox.
+
+Vectors are (north, east) in metres, per docs/frames.md.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+from scipy import ndimage
+
+from coaa_offboard.core.gridspec import GridSpec
+from coaa_offboard.core.params import ObstacleMode
+
+Vec = NDArray[np.float64]
+_EPS = 1e-9
+
+
+@dataclass(frozen=True)
+class ClosestObstacles:
+    """Up to two closest obstacles within R_OBS, closest first.
+
+    Parameters
+    ----------
+    points_ne_m
+        Obstacle positions (north, east), shape (k, 2), k in {0, 1, 2} [m].
+    distances_m
+        Their distances from the vehicle, shape (k,) [m].
+    """
+
+    points_ne_m: Vec
+    distances_m: Vec
+
+    @property
+    def count(self) -> int:
+        return int(self.distances_m.shape[0])
+
+    @property
+    def d1_m(self) -> float:
+        """Distance to the closest obstacle, inf if there is none [m]."""
+        return float(self.distances_m[0]) if self.count else float("inf")
+
+
+_NONE = ClosestObstacles(np.zeros((0, 2)), np.zeros(0))
+_EIGHT = np.ones((3, 3), dtype=bool)
+
+
+def closest_obstacles(
+    occupied: NDArray[np.bool_],
+    spec: GridSpec,
+    position_ne_m: Vec,
+    r_obs_m: float,
+    mode: ObstacleMode = ObstacleMode.CELLS,
+) -> ClosestObstacles:
+    """The two closest obstacles (occupied cells) within ``r_obs_m`` of the vehicle.
+
+    An exact nearest-neighbour search restricted to the R_OBS window: the map changes with
+    every scan, so a KD-tree over the whole map would have to be rebuilt each tick, whereas
+    the window holds at most (2 R_OBS / res)^2 cells. In ``DISTINCT`` mode the occupied cells of
+    the window are labelled into 8-connected components (``scipy.ndimage.label``) and the
+    closest cell of each of the two closest components is returned.
+    """
+    res = spec.resolution_m
+    ci, cj = spec.world_to_cell(position_ne_m[0], position_ne_m[1])
+    half = int(np.ceil(r_obs_m / res)) + 1
+    i0, i1 = max(int(ci) - half, 0), min(int(ci) + half + 1, spec.n_rows)
+    j0, j1 = max(int(cj) - half, 0), min(int(cj) + half + 1, spec.n_cols)
+    if i0 >= i1 or j0 >= j1:
+        return _NONE
+    window = occupied[i0:i1, j0:j1]
+    ii, jj = np.nonzero(window)
+    if ii.size == 0:
+        return _NONE
+    n = spec.origin_n_m + (ii + i0 + 0.5) * res
+    e = spec.origin_e_m + (jj + j0 + 0.5) * res
+    d = np.hypot(n - position_ne_m[0], e - position_ne_m[1])
+    near = d <= r_obs_m
+    if not np.any(near):
+        return _NONE
+    n, e, d = n[near], e[near], d[near]
+    if mode is ObstacleMode.CELLS:
+        k = min(2, d.size)
+        idx = np.argpartition(d, k - 1)[:k] if d.size > k else np.arange(d.size)
+        idx = idx[np.argsort(d[idx], kind="stable")]
+    else:
+        labels, _ = ndimage.label(window, structure=_EIGHT)
+        lab = labels[ii[near], jj[near]]
+        order = np.argsort(d, kind="stable")
+        # First occurrence of each label in distance order = that component's closest cell.
+        _, first = np.unique(lab[order], return_index=True)
+        idx = order[np.sort(first)][:2]
+    return ClosestObstacles(np.stack([n[idx], e[idx]], axis=1), d[idx])
+
+
+def _unit(v: Vec) -> Vec:
+    norm = float(np.hypot(v[0], v[1]))
+    if norm < _EPS:
+        return np.zeros(2)
+    return v / norm
+
+
+def per_obstacle_heading(position_ne_m: Vec, target_ne_m: Vec, obstacle_ne_m: Vec) -> Vec:
+    """Heading u_UAV_i for one obstacle, Eqs. 2-6."""
+    u_o2t = _unit(target_ne_m - obstacle_ne_m)  # Eq. 2
+    u_p2o = _unit(obstacle_ne_m - position_ne_m)  # Eq. 3
+    u_t2p = _unit(target_ne_m - position_ne_m)  # Eq. 4 (points UAV -> target)
+    # Eq. 5: signed angle from u_P2O to u_O2T, in (-pi, pi].
+    cross = u_p2o[0] * u_o2t[1] - u_p2o[1] * u_o2t[0]
+    dot = u_p2o[0] * u_o2t[0] + u_p2o[1] * u_o2t[1]
+    theta = float(np.arctan2(cross, dot))
+    if abs(theta) >= 0.5 * np.pi:  # Eq. 6, "otherwise": obstacle not in the way
+        return u_t2p
+    # Eq. 6: perpendicular to u_P2O on the side of the target. The rotation of (n, e) by
+    # +90 deg in the n-e plane is (-e, n); theta == 0 (target dead behind) takes that side.
+    side = 1.0 if theta >= 0.0 else -1.0
+    return np.array([-side * u_p2o[1], side * u_p2o[0]])
+
+
+@dataclass(frozen=True)
+class AvoidanceCommand:
+    """Output of the vector field for one tick.
+
+    Parameters
+    ----------
+    velocity_ne_m_s
+        V_UAV_T, the target velocity before the dynamics filter (Eq. 11) [m/s].
+    heading_ne
+        u_UAV_T, unit heading (Eq. 9).
+    speed_limit_m_s
+        V_a, the allowed speed (Eq. 10, and the arrival limit) [m/s].
+    d1_m
+        Distance to the closest obstacle, inf if none [m].
+    push_back
+        lambda of Eq. 8.
+    """
+
+    velocity_ne_m_s: Vec
+    heading_ne: Vec
+    speed_limit_m_s: float
+    d1_m: float
+    push_back: float
+
+
+def sigmoid_speed(d1_m: float, v_max_m_s: float, d_prox_m: float, k_per_m: float) -> float:
+    """Allowed speed V_a, Eq. 10 [m/s]."""
+    if not np.isfinite(d1_m):
+        return v_max_m_s
+    x = k_per_m * (d_prox_m - d1_m)
+    if x > 700.0:  # exp overflow: speed is zero to double precision
+        return 0.0
+    return float(v_max_m_s / (1.0 + np.exp(x)))
+
+
+def avoidance_command(
+    position_ne_m: Vec,
+    target_ne_m: Vec,
+    obstacles: ClosestObstacles,
+    v_max_m_s: float,
+    d_prox_m: float,
+    k_per_m: float,
+    arrival_speed_limit_m_s: float = float("inf"),
+) -> AvoidanceCommand:
+    """The vector field of Eqs. 2-11 for one tick.
+
+    Parameters
+    ----------
+    position_ne_m, target_ne_m
+        Vehicle P_P and target P_T (north, east) [m].
+    obstacles
+        The closest obstacles, from :func:`closest_obstacles`.
+    v_max_m_s, d_prox_m, k_per_m
+        V_max, D_prox and the sigmoid steepness k.
+    arrival_speed_limit_m_s
+        Extra cap on V_a so that the vehicle can stop at a waypoint it must reach [m/s].
+    """
+    u_t2p = _unit(target_ne_m - position_ne_m)
+    if obstacles.count == 0:
+        heading = u_t2p
+        push = 0.0
+        v_a = v_max_m_s
+    else:
+        p1 = obstacles.points_ne_m[0]
+        d1 = float(obstacles.distances_m[0])
+        u1 = per_obstacle_heading(position_ne_m, target_ne_m, p1)
+        if obstacles.count == 2:
+            d2 = float(obstacles.distances_m[1])
+            u2 = per_obstacle_heading(position_ne_m, target_ne_m, obstacles.points_ne_m[1])
+            fused = _unit(u1 * d2 + u2 * d1)  # Eq. 7
+            u_c = fused if np.any(fused) else u1
+        else:
+            u_c = u1
+        push = d_prox_m / max(d1, _EPS) if d1 < d_prox_m else 0.0  # Eq. 8
+        away = -_unit(p1 - position_ne_m)  # u_-H2T: away from the closest obstacle
+        heading = _unit(push * away + u_c)  # Eq. 9
+        v_a = sigmoid_speed(d1, v_max_m_s, d_prox_m, k_per_m)  # Eq. 10
+    v_a = min(v_a, arrival_speed_limit_m_s)
+    return AvoidanceCommand(
+        velocity_ne_m_s=heading * v_a,  # Eq. 11
+        heading_ne=heading,
+        speed_limit_m_s=v_a,
+        d1_m=obstacles.d1_m,
+        push_back=push,
+    )

@@ -1,0 +1,559 @@
+"""The COAA* planner (the paper's Figure 1) and the continuous-A* baseline.
+
+One call per control tick, time passed in::
+
+    out = planner.step(state, scan, now_s)   # -> velocity command + planner status
+
+COAA* steers for its current target with the closest-obstacle vector field (Eqs. 2-11),
+smooths the command with the first-order filter (Eq. 12) and watches a moving-average speed
+window (Eqs. 14-16). When the window says the vehicle is stuck, it runs A* with the danger
+cost on the map learned so far (unknown cells count as free), turns the cell path into a few
+waypoints with split-and-merge (Eq. 1) and steers through them, still with the vector field.
+
+A* is the only slow part. It is packaged as a pure :class:`ReplanRequest` so that a live
+application can solve it off the control loop (``inline_replan=False``: the request comes
+back in the output, the caller solves it in an executor and hands the result to
+:meth:`Planner.accept_plan`; the vector field keeps steering meanwhile). The offline
+simulator solves it inline.
+
+:class:`ContinuousAStarPlanner` is the paper's comparison: replan at a fixed rate (2 Hz) and
+follow the path with the same speed limit and filter, no vector field.
+"""
+
+from __future__ import annotations
+
+import enum
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+from numpy.typing import NDArray
+from scipy import ndimage
+
+from coaa_offboard.core.astar import AStarResult, PathStatus, astar
+from coaa_offboard.core.avoidance import (
+    avoidance_command,
+    closest_obstacles,
+    sigmoid_speed,
+)
+from coaa_offboard.core.filters import VelocityFilter, make_filter
+from coaa_offboard.core.grid import OccupancyGrid
+from coaa_offboard.core.gridspec import GridSpec
+from coaa_offboard.core.params import PlannerParams, Trigger
+from coaa_offboard.core.scan import Scan
+from coaa_offboard.core.simplify import segment_is_free, split_and_merge
+from coaa_offboard.core.stuck import StuckDetector
+
+Vec = NDArray[np.float64]
+
+
+@dataclass(frozen=True)
+class Waypoint:
+    """A mission waypoint in local NED [m]; acceptance radius [m] and hold time [s]."""
+
+    north_m: float
+    east_m: float
+    acceptance_radius_m: float | None = None
+    hold_s: float = 0.0
+
+    @property
+    def ne(self) -> Vec:
+        return np.array([self.north_m, self.east_m])
+
+
+@dataclass(frozen=True)
+class VehicleState2D:
+    """What the planner needs of the vehicle: horizontal NED position [m], velocity [m/s],
+    yaw [rad]."""
+
+    position_ne_m: Vec
+    velocity_ne_m_s: Vec
+    yaw_rad: float = 0.0
+
+
+class PlannerMode(enum.Enum):
+    AVOID = "avoid"
+    """Vector field straight for the mission waypoint."""
+    FOLLOW_PATH = "follow_path"
+    """Vector field through the waypoints of the last A* path."""
+    HOLD = "hold"
+    """Holding at a mission waypoint for its hold time."""
+    NO_PATH = "no_path"
+    """The known map leaves no way to the waypoint: holding position."""
+    DONE = "done"
+    """The last mission waypoint was reached."""
+
+
+@dataclass(frozen=True)
+class ReplanRequest:
+    """Everything one A* replan needs; pure data, safe to solve on another thread."""
+
+    blocked: NDArray[np.bool_]
+    cell_cost: NDArray[np.float64] | None
+    spec: GridSpec
+    start_cell: tuple[int, int]
+    goal_cell: tuple[int, int]
+    goal_ne_m: Vec
+    sam_tolerance_m: float
+    requested_at_s: float
+    reason: str
+    leg: int
+
+    def solve(self) -> PlanResult:
+        """Run A* and split-and-merge; return the waypoints in NED [m]."""
+        result = astar(self.blocked, self.start_cell, self.goal_cell, self.cell_cost)
+        if result.status is not PathStatus.FOUND:
+            return PlanResult(self, result, np.zeros((0, 2)))
+        cells = result.path.astype(np.float64) + 0.5
+        keep = split_and_merge(
+            cells, self.sam_tolerance_m / self.spec.resolution_m, blocked=self.blocked
+        )
+        n, e = self.spec.cell_to_world(result.path[keep, 0], result.path[keep, 1])
+        waypoints = np.stack([n, e], axis=1)[1:]  # drop the start
+        if waypoints.shape[0] == 0:
+            waypoints = self.goal_ne_m[None, :].copy()
+        else:
+            waypoints[-1] = self.goal_ne_m  # the exact target, not its cell centre
+        return PlanResult(self, result, waypoints)
+
+
+@dataclass(frozen=True)
+class PlanResult:
+    """A solved :class:`ReplanRequest`."""
+
+    request: ReplanRequest
+    astar: AStarResult
+    waypoints_ne_m: Vec
+
+
+@dataclass(frozen=True)
+class PlannerStatus:
+    """Planner state for telemetry, one per tick."""
+
+    mode: PlannerMode
+    mission_index: int
+    target_ne_m: Vec
+    path_ne_m: Vec
+    stuck: bool
+    mean_speed_m_s: float
+    astar_calls: int
+    astar_expansions: int
+    replan_pending: bool
+    d1_m: float
+    speed_limit_m_s: float
+    events: tuple[str, ...] = ()
+
+
+@dataclass(frozen=True)
+class PlannerOutput:
+    """The command of one tick.
+
+    Parameters
+    ----------
+    velocity_ne_m_s
+        Filtered horizontal velocity command V_UAV_O (Eq. 12) [m/s].
+    hold_position
+        True when the vehicle should hold where it is (HOLD, NO_PATH, DONE): the caller
+        sends a position setpoint rather than zero velocity, which drifts.
+    status
+        Planner status for telemetry.
+    replan
+        A replan for the caller to solve (only with ``inline_replan=False``).
+    """
+
+    velocity_ne_m_s: Vec
+    hold_position: bool
+    status: PlannerStatus
+    replan: ReplanRequest | None = None
+
+
+@dataclass
+class _Counters:
+    astar_calls: int = 0
+    astar_expansions: int = 0
+    stuck_events: int = 0
+    events: list[str] = field(default_factory=list)
+
+
+class Planner:
+    """Shared machinery: map, mission progress, filter, replanning plumbing."""
+
+    def __init__(
+        self,
+        params: PlannerParams,
+        grid: OccupancyGrid,
+        mission: Sequence[Waypoint],
+        *,
+        inline_replan: bool = True,
+        inflation_m: float = 0.5,
+        path_acceptance_m: float = 1.5,
+    ) -> None:
+        if not mission:
+            raise ValueError("a mission needs at least one waypoint")
+        self.params = params
+        self.grid = grid
+        self.mission = list(mission)
+        self.inline_replan = inline_replan
+        self.inflation_m = inflation_m
+        self.path_acceptance_m = path_acceptance_m
+        self.filter: VelocityFilter = make_filter(params.filter_tau_s, params.accel_limit_m_s2)
+        self.stuck = StuckDetector(params.stuck_window_samples, params.stuck_speed_m_s)
+        self.counters = _Counters()
+        self.mission_index = 0
+        self.mode = PlannerMode.AVOID
+        self.path: Vec = np.zeros((0, 2))
+        self.path_index = 0
+        self._hold_until_s: float | None = None
+        self._pending: ReplanRequest | None = None
+        self._last_replan_s = -np.inf
+        self._d1_m = float("inf")
+        self._v_a = params.v_max_m_s
+        self._initialised = False
+
+    # ------------------------------------------------------------------ mission
+    @property
+    def current_waypoint(self) -> Waypoint:
+        return self.mission[min(self.mission_index, len(self.mission) - 1)]
+
+    @property
+    def done(self) -> bool:
+        return self.mode is PlannerMode.DONE
+
+    def _acceptance(self, wp: Waypoint) -> float:
+        return wp.acceptance_radius_m or self.params.acceptance_radius_m
+
+    def _must_stop_at(self, index: int) -> bool:
+        return index == len(self.mission) - 1 or self.mission[index].hold_s > 0.0
+
+    def _advance_mission(self, position: Vec, now_s: float) -> None:
+        """Mission progress by acceptance radius and hold time."""
+        if self.mode is PlannerMode.DONE:
+            return
+        if self.mode is PlannerMode.HOLD:
+            if self._hold_until_s is not None and now_s < self._hold_until_s:
+                return
+            self._hold_until_s = None
+            self._next_leg(now_s)
+            return
+        wp = self.current_waypoint
+        if float(np.hypot(*(wp.ne - position))) <= self._acceptance(wp):
+            self.counters.events.append(f"waypoint {self.mission_index} reached")
+            if wp.hold_s > 0.0:
+                self.mode = PlannerMode.HOLD
+                self._hold_until_s = now_s + wp.hold_s
+            else:
+                self._next_leg(now_s)
+
+    def _next_leg(self, now_s: float) -> None:
+        self.mission_index += 1
+        self.path = np.zeros((0, 2))
+        self.path_index = 0
+        self._pending = None
+        self.stuck.reset()
+        self._on_new_leg(now_s)
+        if self.mission_index >= len(self.mission):
+            self.mission_index = len(self.mission) - 1
+            self.mode = PlannerMode.DONE
+            self.counters.events.append("mission complete")
+        else:
+            self.mode = PlannerMode.AVOID
+
+    def _on_new_leg(self, now_s: float) -> None:
+        """Hook for subclasses."""
+
+    # ------------------------------------------------------------------ replanning
+    def _make_request(self, position: Vec, now_s: float, reason: str) -> ReplanRequest:
+        spec = self.grid.spec
+        occupied = self.grid.occupied
+        clearance_m = ndimage.distance_transform_edt(~occupied) * spec.resolution_m
+        blocked = clearance_m < max(self.inflation_m, 0.5 * spec.resolution_m)
+        si, sj = (int(v) for v in spec.world_to_cell(position[0], position[1]))
+        wp = self.current_waypoint
+        gi, gj = (int(v) for v in spec.world_to_cell(wp.north_m, wp.east_m))
+        # The vehicle may sit inside the inflation band: let it out, and let the goal in.
+        for ci, cj in ((si, sj), (gi, gj)):
+            r = int(np.ceil(self.inflation_m / spec.resolution_m))
+            i0, i1 = max(ci - r, 0), min(ci + r + 1, spec.n_rows)
+            j0, j1 = max(cj - r, 0), min(cj + r + 1, spec.n_cols)
+            if i0 < i1 and j0 < j1:
+                blocked[i0:i1, j0:j1] &= occupied[i0:i1, j0:j1]
+        cell_cost: NDArray[np.float64] | None = None
+        if self.params.danger_weight > 0.0:
+            x = np.clip(1.0 - clearance_m / self.params.danger_radius_m, 0.0, 1.0)
+            cell_cost = 1.0 + self.params.danger_weight * x * x
+        return ReplanRequest(
+            blocked=blocked,
+            cell_cost=cell_cost,
+            spec=spec,
+            start_cell=(si, sj),
+            goal_cell=(gi, gj),
+            goal_ne_m=wp.ne,
+            sam_tolerance_m=self.params.sam_tolerance_m,
+            requested_at_s=now_s,
+            reason=reason,
+            leg=self.mission_index,
+        )
+
+    def _request_replan(self, position: Vec, now_s: float, reason: str) -> ReplanRequest | None:
+        """Solve inline, or return the request for the caller (one outstanding at a time)."""
+        if self._pending is not None:
+            return None
+        self._last_replan_s = now_s
+        request = self._make_request(position, now_s, reason)
+        self.counters.events.append(f"replan ({reason})")
+        if self.inline_replan:
+            self.accept_plan(request.solve())
+            return None
+        self._pending = request
+        return request
+
+    def accept_plan(self, plan: PlanResult) -> None:
+        """Take a solved replan (from this planner's request)."""
+        if self._pending is plan.request:
+            self._pending = None
+        self.counters.astar_calls += 1
+        self.counters.astar_expansions += plan.astar.expansions
+        if plan.request.leg != self.mission_index or self.mode is PlannerMode.DONE:
+            return  # stale: the leg it was planned for is over
+        if plan.astar.status is PathStatus.FOUND:
+            self.path = plan.waypoints_ne_m
+            self.path_index = 0
+            self.mode = PlannerMode.FOLLOW_PATH
+        else:
+            self.path = np.zeros((0, 2))
+            self.mode = PlannerMode.NO_PATH
+            self.counters.events.append(f"no path ({plan.astar.reason})")
+        self.stuck.reset()
+
+    # ------------------------------------------------------------------ path following
+    def _path_target(self, position: Vec) -> Vec | None:
+        """Current path waypoint, advancing past reached ones; None when the path is done."""
+        while self.path_index < self.path.shape[0]:
+            target = self.path[self.path_index]
+            last = self.path_index == self.path.shape[0] - 1
+            if last or float(np.hypot(*(target - position))) > self.path_acceptance_m:
+                return target
+            self.path_index += 1
+        return None
+
+    def _path_blocked(self, position: Vec) -> bool:
+        """True if the known map now blocks the rest of the path (from the vehicle on)."""
+        spec = self.grid.spec
+        pts = np.vstack([position[None, :], self.path[self.path_index :]])
+        cells = np.stack(
+            [
+                (pts[:, 0] - spec.origin_n_m) / spec.resolution_m,
+                (pts[:, 1] - spec.origin_e_m) / spec.resolution_m,
+            ],
+            axis=1,
+        )
+        occ = self.grid.occupied
+        return any(
+            not segment_is_free(occ, cells[k], cells[k + 1]) for k in range(cells.shape[0] - 1)
+        )
+
+    # ------------------------------------------------------------------ the tick
+    def _integrate(self, state: VehicleState2D, scan: Scan | None) -> None:
+        if scan is not None:
+            self.grid.integrate_scan(
+                scan,
+                float(state.position_ne_m[0]),
+                float(state.position_ne_m[1]),
+                state.yaw_rad,
+                self.params.r_obs_m,
+            )
+
+    def _arrival_limit(self, position: Vec, target: Vec, stops_there: bool) -> float:
+        if not stops_there or self.params.arrival_speed_gain_per_s <= 0.0:
+            return float("inf")
+        return self.params.arrival_speed_gain_per_s * float(np.hypot(*(target - position)))
+
+    def _output(
+        self, target_velocity: Vec, hold: bool, events_from: int, replan: ReplanRequest | None
+    ) -> PlannerOutput:
+        dt = self.params.dt_s
+        if hold:
+            self.filter.reset(np.zeros(2))
+            command = np.zeros(2)
+        else:
+            command = self.filter.step(target_velocity, dt)
+        status = PlannerStatus(
+            mode=self.mode,
+            mission_index=self.mission_index,
+            target_ne_m=self._target_for_status(),
+            path_ne_m=self.path.copy(),
+            stuck=self.stuck.stuck,
+            mean_speed_m_s=self.stuck.mean_speed_m_s,
+            astar_calls=self.counters.astar_calls,
+            astar_expansions=self.counters.astar_expansions,
+            replan_pending=self._pending is not None,
+            d1_m=self._d1_m,
+            speed_limit_m_s=self._v_a,
+            events=tuple(self.counters.events[events_from:]),
+        )
+        return PlannerOutput(command, hold, status, replan)
+
+    def _target_for_status(self) -> Vec:
+        if self.mode is PlannerMode.FOLLOW_PATH and self.path_index < self.path.shape[0]:
+            return self.path[self.path_index].copy()
+        return self.current_waypoint.ne
+
+    def step(self, state: VehicleState2D, scan: Scan | None, now_s: float) -> PlannerOutput:
+        raise NotImplementedError
+
+
+class CoaaPlanner(Planner):
+    """COAA*: vector field first, A* only when stuck (Figure 1).
+
+    With ``params.trigger == Trigger.IMPROVED`` two more triggers run A* (the paper's future
+    work, docs/algorithm.md "Better triggering"): the learned map now blocks the path being
+    followed, or the distance to the waypoint has not improved by ``progress_m`` for
+    ``progress_window_s`` while the vehicle keeps moving (a limit cycle the speed window
+    cannot see).
+    """
+
+    def __init__(
+        self,
+        params: PlannerParams,
+        grid: OccupancyGrid,
+        mission: Sequence[Waypoint],
+        *,
+        inline_replan: bool = True,
+        inflation_m: float = 0.5,
+        path_acceptance_m: float = 1.5,
+        progress_window_s: float = 6.0,
+        progress_m: float = 1.0,
+    ) -> None:
+        super().__init__(
+            params,
+            grid,
+            mission,
+            inline_replan=inline_replan,
+            inflation_m=inflation_m,
+            path_acceptance_m=path_acceptance_m,
+        )
+        self.progress_window_s = progress_window_s
+        self.progress_m = progress_m
+        self._best_dist_m = float("inf")
+        self._best_at_s = 0.0
+
+    def _on_new_leg(self, now_s: float) -> None:
+        self._best_dist_m = float("inf")
+        self._best_at_s = now_s
+
+    def step(self, state: VehicleState2D, scan: Scan | None, now_s: float) -> PlannerOutput:
+        events_from = len(self.counters.events)
+        position = np.asarray(state.position_ne_m, dtype=np.float64)
+        if not self._initialised:
+            self.filter.reset(np.asarray(state.velocity_ne_m_s, dtype=np.float64))
+            self._best_at_s = now_s
+            self._initialised = True
+        map_version = self.grid.version
+        self._integrate(state, scan)
+        map_changed = self.grid.version != map_version
+        was_stuck = self.stuck.stuck
+        stuck = self.stuck.update(float(np.hypot(*state.velocity_ne_m_s)))
+        if stuck and not was_stuck:
+            self.counters.stuck_events += 1
+            self.counters.events.append("stuck")
+        self._advance_mission(position, now_s)
+        if self.mode in (PlannerMode.DONE, PlannerMode.HOLD):
+            return self._output(np.zeros(2), True, events_from, None)
+
+        # Replan triggers.
+        replan: ReplanRequest | None = None
+        cooled = now_s - self._last_replan_s >= self.params.replan_cooldown_s
+        reason: str | None = None
+        if self.mode is PlannerMode.NO_PATH:
+            if cooled:
+                reason = "retry after no path"
+        elif stuck and cooled:
+            reason = "stuck"
+        elif self.params.trigger is Trigger.IMPROVED:
+            dist = float(np.hypot(*(self.current_waypoint.ne - position)))
+            if dist < self._best_dist_m - self.progress_m:
+                self._best_dist_m = dist
+                self._best_at_s = now_s
+            quick = now_s - self._last_replan_s >= 0.5
+            if (
+                self.mode is PlannerMode.FOLLOW_PATH
+                and map_changed
+                and quick
+                and self._path_blocked(position)
+            ):
+                reason = "path blocked"
+            elif now_s - self._best_at_s >= self.progress_window_s and cooled:
+                reason = "no progress"
+                self._best_at_s = now_s
+        if reason is not None:
+            replan = self._request_replan(position, now_s, reason)
+
+        if self.mode is PlannerMode.NO_PATH:
+            return self._output(np.zeros(2), True, events_from, replan)
+
+        stops = False
+        target: Vec | None = None
+        if self.mode is PlannerMode.FOLLOW_PATH:
+            target = self._path_target(position)
+            on_last = self.path_index >= self.path.shape[0] - 1
+            stops = on_last and self._must_stop_at(self.mission_index)
+            if target is None:
+                self.mode = PlannerMode.AVOID
+        if target is None:
+            target = self.current_waypoint.ne
+            stops = self._must_stop_at(self.mission_index)
+
+        obstacles = closest_obstacles(
+            self.grid.occupied, self.grid.spec, position, self.params.r_obs_m,
+            self.params.obstacle_mode,
+        )
+        p = self.params
+        cmd = avoidance_command(
+            position, target, obstacles, p.v_max_m_s, p.d_prox_m, p.sigmoid_k_per_m,
+            self._arrival_limit(position, target, stops),
+        )
+        self._d1_m = cmd.d1_m
+        self._v_a = cmd.speed_limit_m_s
+        return self._output(cmd.velocity_ne_m_s, False, events_from, replan)
+
+
+class ContinuousAStarPlanner(Planner):
+    """The paper's baseline: A* on the known map at a fixed rate, path followed directly with
+    the same sigmoid speed limit (Eq. 10) and filter (Eq. 12)."""
+
+    def step(self, state: VehicleState2D, scan: Scan | None, now_s: float) -> PlannerOutput:
+        events_from = len(self.counters.events)
+        position = np.asarray(state.position_ne_m, dtype=np.float64)
+        if not self._initialised:
+            self.filter.reset(np.asarray(state.velocity_ne_m_s, dtype=np.float64))
+            self._initialised = True
+        self._integrate(state, scan)
+        self.stuck.update(float(np.hypot(*state.velocity_ne_m_s)))
+        self._advance_mission(position, now_s)
+        if self.mode in (PlannerMode.DONE, PlannerMode.HOLD):
+            return self._output(np.zeros(2), True, events_from, None)
+        replan = None
+        if now_s - self._last_replan_s >= 1.0 / self.params.continuous_rate_hz - 1e-9:
+            replan = self._request_replan(position, now_s, "periodic")
+        if self.mode is PlannerMode.NO_PATH or self.path.shape[0] == 0:
+            return self._output(np.zeros(2), True, events_from, replan)
+        target = self._path_target(position)
+        if target is None:
+            target = self.current_waypoint.ne
+        on_last = self.path_index >= self.path.shape[0] - 1
+        stops = on_last and self._must_stop_at(self.mission_index)
+        obstacles = closest_obstacles(
+            self.grid.occupied, self.grid.spec, position, self.params.r_obs_m,
+            self.params.obstacle_mode,
+        )
+        p = self.params
+        v_a = min(
+            sigmoid_speed(obstacles.d1_m, p.v_max_m_s, p.d_prox_m, p.sigmoid_k_per_m),
+            self._arrival_limit(position, target, stops),
+        )
+        d = target - position
+        norm = float(np.hypot(*d))
+        heading = d / norm if norm > 1e-9 else np.zeros(2)
+        self._d1_m = obstacles.d1_m
+        self._v_a = v_a
+        return self._output(heading * v_a, False, events_from, replan)
