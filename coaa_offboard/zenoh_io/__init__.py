@@ -1,0 +1,1 @@
+"""Eclipse Zenoh data plane: scans in, telemetry out (see docs/zenoh.md)."""
