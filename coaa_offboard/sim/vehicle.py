@@ -289,6 +289,9 @@ class VehicleModel:
         Start position, NED [m]; ``z >= 0`` starts on the ground.
     initial_yaw_rad
         Start heading [rad].
+    initial_velocity_ned_m_s
+        Start velocity, NED [m/s] (in the air only). The controller starts in steady state
+        for it: integrators, thrust and the delay line already balance the drag.
     physics_dt_s
         Largest integration sub-step [s]; ``step`` divides its interval evenly.
     t0_s
@@ -302,6 +305,7 @@ class VehicleModel:
         params: VehicleParams | None = None,
         initial_position_ned_m: Vec3 = (0.0, 0.0, 0.0),
         initial_yaw_rad: float = 0.0,
+        initial_velocity_ned_m_s: Vec3 = (0.0, 0.0, 0.0),
         physics_dt_s: float = 0.005,
         t0_s: float = 0.0,
         armed: bool | None = None,
@@ -313,7 +317,7 @@ class VehicleModel:
         self._t = float(t0_s)
         n, e, d = (float(c) for c in initial_position_ned_m)
         self._p = [n, e, min(d, 0.0)]
-        self._v = [0.0, 0.0, 0.0]
+        self._v = [float(c) for c in initial_velocity_ned_m_s]
         self._a = [0.0, 0.0, 0.0]
         self._yaw = _wrap_pi(float(initial_yaw_rad))
         self._on_ground = self._p[2] >= 0.0
@@ -325,6 +329,13 @@ class VehicleModel:
         p = self.params
         self._climb_request_s = 0.0 if self._on_ground else p.takeoff_spool_s + p.takeoff_ramp_s
         self.reset_controller()
+        if self._on_ground or not self._armed:
+            self._v = [0.0, 0.0, 0.0]
+        else:
+            balance = [p.drag_per_s * v for v in self._v]
+            self._int = list(balance)
+            self._thr = list(balance)
+            self._delay.append((self._t - p.actuator_delay_s, balance[0], balance[1], balance[2]))
 
     # -- public ---------------------------------------------------------------------
 
