@@ -1,0 +1,441 @@
+"""Grid A* of the COAA* core (8-connected, octile, no corner cutting, optional cell cost).
+
+COAA* (A* plus a vector field) replans a global path on an occupancy grid with A* and a
+"danger" cost that grows near obstacles; this module is that A*. The classic reference is
+P. E. Hart, N. J. Nilsson, B. Raphael, "A Formal Basis for the Heuristic Determination of
+Minimum Cost Paths", IEEE Trans. SSC 4(2), 1968.
+
+Semantics (fixed here, relied on by the planner and the MovingAI benchmark):
+
+- ``blocked[i, j]`` True means impassable (``i`` north row, ``j`` east column, see
+  :mod:`coaa_offboard.core.gridspec`). The caller passes only *occupied* cells; unknown
+  cells are free.
+- 8-connected. Step length 1 orthogonally, sqrt(2) diagonally [cells].
+- No corner cutting: a diagonal move needs both orthogonally adjacent cells free.
+- ``cell_cost`` (every value >= 1): a step costs ``step length * cell_cost[destination]``.
+  ``None`` means all ones, i.e. the octile distance used by the MovingAI benchmarks.
+- Heuristic: octile distance to the goal. Admissible and consistent because every step
+  costs at least its length, so a closed cell is never reopened.
+- Ties on ``f`` go to the larger ``g`` (deeper node, fewer expansions in open space), then to
+  the earlier insertion; the result is fully deterministic.
+- A blocked start is allowed (the map may wrongly mark the vehicle's own cell occupied; the
+  vehicle may leave it). A blocked goal, a start or goal outside the grid, or an unreachable
+  goal give :attr:`PathStatus.NO_PATH` (an expected outcome, returned as a value).
+
+Why numba: a plain ``heapq`` A* in Python takes about 0.8 s per 512x512 replan, far too slow
+to replan in flight. Compiled libraries (pyastar2d, tcod) each bring their own diagonal,
+corner-cutting and cost semantics, which differ from the ones above. ``numba.njit`` gives
+exactly these semantics at compiled speed. ``cache=True`` stores the machine code next to
+this file so only the first run on a machine pays the compile time. The search itself keeps
+everything in preallocated numpy arrays: a flattened grid padded with one blocked border
+(no bounds checks), a binary heap in parallel arrays with lazy deletion, a closed flag and a
+parent array.
+"""
+
+from __future__ import annotations
+
+import enum
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from numba import njit
+from numpy.typing import NDArray
+from scipy import ndimage
+
+SQRT2 = math.sqrt(2.0)
+
+BoolArray = NDArray[np.bool_]
+FloatArray = NDArray[np.float64]
+IntArray = NDArray[np.int64]
+
+
+class PathStatus(enum.Enum):
+    """Outcome of a search."""
+
+    FOUND = "found"
+    NO_PATH = "no_path"
+
+
+@dataclass(frozen=True)
+class AStarResult:
+    """Result of :func:`astar`.
+
+    Parameters
+    ----------
+    status
+        FOUND or NO_PATH.
+    path
+        Cells ``(i, j)``, start to goal inclusive, shape (k, 2) int64; shape (0, 2) on NO_PATH.
+    cost
+        Sum of step costs (length times destination cell cost); ``inf`` on NO_PATH.
+    length_cells
+        Octile geometric length of the path [cells]; ``inf`` on NO_PATH.
+    expansions
+        Number of cells taken off the open list and expanded.
+    reason
+        Human-readable explanation (empty when FOUND).
+    """
+
+    status: PathStatus
+    path: IntArray
+    cost: float
+    length_cells: float
+    expansions: int
+    reason: str = ""
+
+    @property
+    def found(self) -> bool:
+        return self.status is PathStatus.FOUND
+
+
+# --------------------------------------------------------------------------- compiled core
+
+
+@njit(cache=True, inline="always")
+def _before(f1: float, g1: float, t1: int, f2: float, g2: float, t2: int) -> bool:
+    """Heap order: smaller f, then larger g, then earlier insertion (smaller tag).
+
+    Written branch-free (bitwise on booleans): about 10 % faster than nested ``if``.
+    """
+    return (f1 < f2) | ((f1 == f2) & ((g1 > g2) | ((g1 == g2) & (t1 < t2))))
+
+
+@njit(cache=True, inline="always")
+def _octile(ai: int, aj: int) -> float:
+    """Octile distance [cells] for absolute offsets ``ai``, ``aj`` (the A* heuristic)."""
+    if ai > aj:
+        return ai + (SQRT2 - 1.0) * aj
+    return aj + (SQRT2 - 1.0) * ai
+
+
+@njit(cache=True)
+def _search(
+    blocked: NDArray[np.bool_],
+    cost: NDArray[np.float64],
+    use_cost: bool,
+    rows: int,
+    cols: int,
+    si: int,
+    sj: int,
+    gi: int,
+    gj: int,
+) -> tuple[NDArray[np.int64], float, int]:
+    """A* on a ``rows x cols`` grid; returns (flat path in the unpadded grid, cost, expansions).
+
+    The path is empty if the goal is unreachable. Works on a copy padded with one blocked
+    cell on every side, so neighbour indices never leave the array.
+    """
+    w = cols + 2
+    n = (rows + 2) * w
+    wall = np.ones(n, dtype=np.bool_)
+    cost_p = np.ones(n, dtype=np.float64)
+    for i in range(rows):
+        base = (i + 1) * w + 1
+        for j in range(cols):
+            wall[base + j] = blocked[i, j]
+        if use_cost:
+            for j in range(cols):
+                cost_p[base + j] = cost[i, j]
+
+    # Neighbour order: N, S, W, E, then the diagonals; (di, dj) for each offset.
+    di = np.array([-1, 1, 0, 0, -1, -1, 1, 1], dtype=np.int64)
+    dj = np.array([0, 0, -1, 1, -1, 1, -1, 1], dtype=np.int64)
+    off = di * w + dj
+    step = np.array([1.0, 1.0, 1.0, 1.0, SQRT2, SQRT2, SQRT2, SQRT2])
+
+    g = np.full(n, np.inf)
+    parent = np.full(n, -1, dtype=np.int32)
+    closed = np.zeros(n, dtype=np.bool_)
+
+    # Binary heap in parallel arrays: key (f, g) side by side for locality, and a tag
+    # packing (insertion counter << 32 | cell) so one int64 gives both the last tie-break
+    # and the cell. Stale entries stay in the heap and are skipped when popped.
+    cap = 4096
+    hfg = np.empty((cap, 2), dtype=np.float64)
+    htag = np.empty(cap, dtype=np.int64)
+    mask = np.int64(0xFFFFFFFF)
+
+    start = (si + 1) * w + (sj + 1)
+    goal = (gi + 1) * w + (gj + 1)
+    g[start] = 0.0
+    ai0 = abs(si - gi)
+    aj0 = abs(sj - gj)
+    hfg[0, 0] = _octile(ai0, aj0)
+    hfg[0, 1] = 0.0
+    htag[0] = start
+    size = 1
+    counter = 1
+    expansions = 0
+    found = False
+
+    while size > 0:
+        cur = htag[0] & mask
+        cur_g = hfg[0, 1]
+        size -= 1
+        if size > 0:
+            # Bottom-up sift (Floyd): move the hole down to a leaf along the smaller
+            # child, one comparison per level, then sift the last entry up from there.
+            k = 0
+            child = 1
+            while child < size:
+                r = child + 1
+                if r < size and _before(
+                    hfg[r, 0], hfg[r, 1], htag[r], hfg[child, 0], hfg[child, 1], htag[child]
+                ):
+                    child = r
+                hfg[k, 0] = hfg[child, 0]
+                hfg[k, 1] = hfg[child, 1]
+                htag[k] = htag[child]
+                k = child
+                child = 2 * k + 1
+            lf = hfg[size, 0]
+            lg = hfg[size, 1]
+            lt = htag[size]
+            while k > 0:
+                p = (k - 1) >> 1
+                if not _before(lf, lg, lt, hfg[p, 0], hfg[p, 1], htag[p]):
+                    break
+                hfg[k, 0] = hfg[p, 0]
+                hfg[k, 1] = hfg[p, 1]
+                htag[k] = htag[p]
+                k = p
+            hfg[k, 0] = lf
+            hfg[k, 1] = lg
+            htag[k] = lt
+
+        if closed[cur] or cur_g > g[cur]:
+            continue  # stale entry (lazy deletion)
+        closed[cur] = True
+        expansions += 1
+        if cur == goal:
+            found = True
+            break
+
+        ci = cur // w
+        cj = cur - ci * w
+        for d in range(8):
+            nb = cur + off[d]
+            if wall[nb] or closed[nb]:
+                continue
+            if d >= 4 and (wall[cur + di[d] * w] or wall[cur + dj[d]]):
+                continue  # Corner cutting is forbidden.
+            ng = cur_g + step[d] * cost_p[nb]
+            if ng >= g[nb]:
+                continue
+            g[nb] = ng
+            parent[nb] = cur
+            # Octile heuristic (padding shifts both coordinates by one, so it cancels).
+            ai = abs(ci + di[d] - (gi + 1))
+            aj = abs(cj + dj[d] - (gj + 1))
+            nf = ng + _octile(ai, aj)
+            nt = (np.int64(counter) << 32) | nb
+            counter += 1
+            if size == cap:
+                cap *= 2
+                hfg2 = np.empty((cap, 2), dtype=np.float64)
+                htag2 = np.empty(cap, dtype=np.int64)
+                hfg2[:size] = hfg[:size]
+                htag2[:size] = htag[:size]
+                hfg = hfg2
+                htag = htag2
+            k = size
+            size += 1
+            while k > 0:
+                p = (k - 1) >> 1
+                if not _before(nf, ng, nt, hfg[p, 0], hfg[p, 1], htag[p]):
+                    break
+                hfg[k, 0] = hfg[p, 0]
+                hfg[k, 1] = hfg[p, 1]
+                htag[k] = htag[p]
+                k = p
+            hfg[k, 0] = nf
+            hfg[k, 1] = ng
+            htag[k] = nt
+
+    if not found:
+        return np.empty(0, dtype=np.int64), np.inf, expansions
+
+    count = 1
+    node = goal
+    while node != start:
+        node = parent[node]
+        count += 1
+    path = np.empty(count, dtype=np.int64)
+    node = goal
+    for t in range(count - 1, -1, -1):
+        pi = node // w
+        path[t] = (pi - 1) * cols + (node - pi * w - 1)
+        node = parent[node]
+    return path, g[goal], expansions
+
+
+# --------------------------------------------------------------------------- public API
+
+
+def _no_path(reason: str, expansions: int = 0) -> AStarResult:
+    return AStarResult(
+        status=PathStatus.NO_PATH,
+        path=np.empty((0, 2), dtype=np.int64),
+        cost=math.inf,
+        length_cells=math.inf,
+        expansions=expansions,
+        reason=reason,
+    )
+
+
+def path_length_cells(path: IntArray) -> float:
+    """Octile geometric length of a cell path [cells] (1 per orthogonal, sqrt(2) per diagonal)."""
+    if len(path) < 2:
+        return 0.0
+    steps = np.abs(np.diff(path, axis=0))
+    n_diag = int(np.count_nonzero((steps[:, 0] != 0) & (steps[:, 1] != 0)))
+    return float((len(steps) - n_diag) + SQRT2 * n_diag)
+
+
+def astar(
+    blocked: BoolArray,
+    start: tuple[int, int],
+    goal: tuple[int, int],
+    cell_cost: FloatArray | None = None,
+) -> AStarResult:
+    """Shortest 8-connected path without corner cutting from ``start`` to ``goal``.
+
+    Parameters
+    ----------
+    blocked
+        Shape (rows, cols), True = impassable (occupied cells only; unknown is free).
+    start, goal
+        Cells ``(i, j)``. A blocked start is allowed; a blocked goal gives NO_PATH.
+    cell_cost
+        Optional per-cell cost, same shape, finite and >= 1; a step costs its length
+        [cells] times the cost of the cell it enters. ``None`` = all ones.
+
+    Returns
+    -------
+    AStarResult
+        FOUND with the path, or NO_PATH with a reason (never raises for a missing path).
+
+    Raises
+    ------
+    ValueError
+        If ``blocked`` is not 2D or ``cell_cost`` has the wrong shape or values < 1.
+    """
+    grid = np.ascontiguousarray(blocked, dtype=np.bool_)
+    if grid.ndim != 2:
+        raise ValueError(f"blocked must be a 2D array, got shape {grid.shape}")
+    rows, cols = grid.shape
+    if cell_cost is None:
+        cost = np.ones((1, 1), dtype=np.float64)
+        use_cost = False
+    else:
+        cost = np.ascontiguousarray(cell_cost, dtype=np.float64)
+        if cost.shape != grid.shape:
+            raise ValueError(f"cell_cost shape {cost.shape} != blocked shape {grid.shape}")
+        if not bool(np.all(np.isfinite(cost) & (cost >= 1.0))):
+            raise ValueError("cell_cost must be finite and >= 1 everywhere")
+        use_cost = True
+
+    si, sj = int(start[0]), int(start[1])
+    gi, gj = int(goal[0]), int(goal[1])
+    if not (0 <= si < rows and 0 <= sj < cols):
+        return _no_path(f"start {(si, sj)} is outside the {rows}x{cols} grid")
+    if not (0 <= gi < rows and 0 <= gj < cols):
+        return _no_path(f"goal {(gi, gj)} is outside the {rows}x{cols} grid")
+    if grid[gi, gj]:
+        return _no_path(f"goal {(gi, gj)} is blocked")
+
+    flat, total, expansions = _search(grid, cost, use_cost, rows, cols, si, sj, gi, gj)
+    if flat.size == 0:
+        return _no_path(f"goal {(gi, gj)} is unreachable from start {(si, sj)}", int(expansions))
+    path = np.stack([flat // cols, flat % cols], axis=1).astype(np.int64)
+    return AStarResult(
+        status=PathStatus.FOUND,
+        path=path,
+        cost=float(total),
+        length_cells=path_length_cells(path),
+        expansions=int(expansions),
+    )
+
+
+def danger_cost(
+    blocked: BoolArray, resolution_m: float, weight: float, radius_m: float
+) -> FloatArray:
+    """Per-cell "danger" cost for :func:`astar`, growing near obstacles.
+
+    The COAA* paper adds a danger term to the A* cost but gives no formula; we define::
+
+        d    = distance from the cell centre to the nearest blocked cell centre [m]
+               (scipy.ndimage.distance_transform_edt(~blocked) * resolution_m)
+        cost = 1 + weight * clip(1 - d / radius_m, 0, 1) ** 2
+
+    The penalty is ``weight`` at an obstacle, falls off quadratically and vanishes beyond
+    ``radius_m``, so paths keep clear of obstacles where there is room and still squeeze
+    through gaps when there is not. The cost never drops below 1, so the octile heuristic
+    stays admissible and A* stays optimal for the weighted cost.
+
+    Parameters
+    ----------
+    blocked
+        Shape (rows, cols), True = occupied.
+    resolution_m
+        Cell side [m], > 0.
+    weight
+        Extra cost at an obstacle [-], >= 0; 0 gives all ones.
+    radius_m
+        Distance at which the penalty reaches zero [m], > 0.
+    """
+    if not resolution_m > 0.0:
+        raise ValueError(f"resolution_m must be > 0, got {resolution_m}")
+    if not weight >= 0.0:
+        raise ValueError(f"weight must be >= 0, got {weight}")
+    if not radius_m > 0.0:
+        raise ValueError(f"radius_m must be > 0, got {radius_m}")
+    grid = np.asarray(blocked, dtype=np.bool_)
+    if weight == 0.0 or not grid.any():
+        return np.ones(grid.shape, dtype=np.float64)
+    d_m = np.asarray(ndimage.distance_transform_edt(~grid), dtype=np.float64) * resolution_m
+    closeness = np.clip(1.0 - d_m / radius_m, 0.0, 1.0)
+    return np.asarray(1.0 + weight * closeness**2, dtype=np.float64)
+
+
+def benchmark_grid(
+    size: int = 512, seed: int = 0
+) -> tuple[BoolArray, tuple[int, int], tuple[int, int]]:
+    """A representative hard replan scene: ``(blocked, start, goal)``.
+
+    About 20 % of the cells are covered by random rectangular blobs, and three long walls
+    with a few narrow gaps cross the grid, so the search must detour. Start and goal are at
+    opposite corners and are guaranteed connected (the scene is redrawn from the same
+    seeded generator until they are). Used by the A* and planner benchmarks.
+    """
+    if size < 16:
+        raise ValueError(f"size must be >= 16, got {size}")
+    rng = np.random.default_rng(seed)
+    start = (1, 1)
+    goal = (size - 2, size - 2)
+    for _ in range(100):
+        blocked = np.zeros((size, size), dtype=np.bool_)
+        max_blob = max(2, size // 32)
+        while blocked.mean() < 0.17:
+            i, j = rng.integers(0, size, 2)
+            h, w = rng.integers(1, max_blob + 1, 2)
+            blocked[i : i + h, j : j + w] = True
+        # Long walls alternating vertical / horizontal, each with a few narrow gaps.
+        thickness = max(1, size // 128)
+        for k, pos in enumerate(np.linspace(0, size, 5)[1:-1].astype(int)):
+            gaps = rng.integers(size // 8, size - size // 8, 3)
+            wall = np.ones(size, dtype=np.bool_)
+            for gap in gaps:
+                wall[gap : gap + max(2, size // 64)] = False
+            if k % 2 == 0:
+                blocked[:, pos : pos + thickness] |= wall[:, None]
+            else:
+                blocked[pos : pos + thickness, :] |= wall[None, :]
+        blocked[:3, :3] = False
+        blocked[-3:, -3:] = False
+        # 4-connected components: 4-connectivity implies a path with no corner cutting.
+        labels, _ = ndimage.label(~blocked)
+        if labels[start] == labels[goal]:
+            return blocked, start, goal
+    raise RuntimeError(f"could not draw a connected benchmark grid for seed {seed}")
