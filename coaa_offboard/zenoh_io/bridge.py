@@ -1,0 +1,320 @@
+"""Scans over Zenoh: a publisher for sensor nodes, and a bridge into the asyncio control loop.
+
+Zenoh calls subscribers back on its own threads. :class:`ScanBridge` decodes each sample right
+there (a few microseconds of numpy), stores the result in a one-element latest-value slot
+under a lock held only for a pointer swap, and wakes the event loop with
+``loop.call_soon_threadsafe`` at most once per pending wake-up. The buffer is therefore
+bounded (one scan, one pending callback) however fast the sensor publishes or however slow
+the loop is, and a Zenoh thread never waits on the loop.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import logging
+import math
+import threading
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from types import TracebackType
+from typing import Any, Self
+
+import zenoh
+
+from coaa_offboard.core.scan import Scan
+from coaa_offboard.errors import PayloadError
+from coaa_offboard.zenoh_io.codec import (
+    MAX_BEAMS,
+    SCAN_ENCODING,
+    check_scan_encoding,
+    decode_scan_checked,
+    encode_scan,
+)
+from coaa_offboard.zenoh_io.keys import check_vehicle_id, scan_key
+
+_log = logging.getLogger(__name__)
+
+
+def undeclare(entity: Any) -> None:
+    """Undeclare a Zenoh entity (its stub leaves ``undeclare`` unannotated)."""
+    entity.undeclare()
+
+
+@dataclass(frozen=True)
+class ScanSample:
+    """A good scan as the control loop gets it.
+
+    Parameters
+    ----------
+    scan
+        The decoded scan (invalid beams already NaN).
+    seq
+        1, 2, ... in order of arrival of good scans.
+    received_s
+        Bridge clock (default ``time.monotonic``) when the sample reached this process [s].
+    key_expr
+        Key the sample was published on.
+    """
+
+    scan: Scan
+    seq: int
+    received_s: float
+    key_expr: str
+
+
+@dataclass(frozen=True)
+class ScanBridgeStats:
+    """Counters of a :class:`ScanBridge` (a snapshot).
+
+    ``received`` counts every sample; ``dropped_bad`` those that failed to decode;
+    ``superseded`` good scans replaced by a newer one before ``wait_next`` returned them;
+    ``beams_invalidated`` NaN/negative ranges turned into invalid beams in good scans.
+    """
+
+    received: int = 0
+    good: int = 0
+    dropped_bad: int = 0
+    superseded: int = 0
+    beams_invalidated: int = 0
+    last_error: str | None = None
+
+
+class ScanBridge:
+    """Subscribe to ``coaa/<vehicle>/sensor/scan`` and hand scans to asyncio.
+
+    Use as a context manager from inside the running loop::
+
+        with ScanBridge(session, "uav1") as scans:
+            sample = await scans.wait_next(timeout_s=0.5)
+
+    Parameters
+    ----------
+    session
+        Open Zenoh session.
+    vehicle_id
+        Vehicle namespace; ``"*"`` takes the scans of every vehicle into one slot.
+    loop
+        Event loop to wake; default: the running loop at ``__enter__``/``start``.
+    clock
+        Monotonic clock for ``received_s`` and staleness [s].
+    warn_interval_s
+        At most one warning about bad payloads per interval [s].
+    max_beams
+        Largest beam count accepted.
+    """
+
+    def __init__(
+        self,
+        session: zenoh.Session,
+        vehicle_id: str,
+        *,
+        loop: asyncio.AbstractEventLoop | None = None,
+        clock: Callable[[], float] = time.monotonic,
+        warn_interval_s: float = 5.0,
+        max_beams: int = MAX_BEAMS,
+        logger: logging.Logger = _log,
+    ) -> None:
+        check_vehicle_id(vehicle_id, allow_wildcard=True)
+        self._session = session
+        self.key_expr = scan_key(vehicle_id)
+        self._loop = loop
+        self._clock = clock
+        self._warn_interval_s = warn_interval_s
+        self._max_beams = max_beams
+        self._logger = logger
+        self._lock = threading.Lock()
+        self._event: asyncio.Event | None = None
+        self._subscriber: zenoh.Subscriber[None] | None = None
+        # Shared with the Zenoh threads, guarded by _lock.
+        self._latest: ScanSample | None = None
+        self._consumed_seq = 0
+        self._wake_pending = False
+        self._stats = ScanBridgeStats()
+        # Loop-thread only.
+        self._bad_at_last_warn = 0
+        self._last_warn_s = -math.inf
+
+    # -- lifecycle ---------------------------------------------------------------------------
+
+    def start(self) -> None:
+        """Declare the Zenoh subscriber (called by ``__enter__``)."""
+        if self._loop is None:
+            self._loop = asyncio.get_running_loop()
+        self._event = asyncio.Event()
+        self._subscriber = self._session.declare_subscriber(self.key_expr, self._on_sample)
+
+    def close(self) -> None:
+        """Undeclare the subscriber; later samples are ignored."""
+        sub, self._subscriber = self._subscriber, None
+        if sub is not None:
+            undeclare(sub)
+
+    def __enter__(self) -> Self:
+        self.start()
+        return self
+
+    def __exit__(
+        self,
+        exc_type: type[BaseException] | None,
+        exc: BaseException | None,
+        tb: TracebackType | None,
+    ) -> None:
+        self.close()
+
+    # -- Zenoh thread ------------------------------------------------------------------------
+
+    def _on_sample(self, sample: zenoh.Sample) -> None:
+        if sample.kind != zenoh.SampleKind.PUT:
+            return
+        try:
+            self.feed(sample.payload.to_bytes(), str(sample.encoding), str(sample.key_expr))
+        except Exception:  # never let anything escape into a Zenoh thread
+            self._logger.exception("scan bridge callback failed")
+
+    def feed(self, payload: bytes, encoding: str = SCAN_ENCODING, key_expr: str = "") -> None:
+        """Process one received payload; thread-safe, never blocks, never raises PayloadError.
+
+        This is what the Zenoh callback runs; bridges that receive scans another way (and
+        tests) may call it directly.
+        """
+        now_s = self._clock()
+        error: str | None = None
+        try:
+            check_scan_encoding(encoding)
+            decoded = decode_scan_checked(payload, max_beams=self._max_beams)
+        except PayloadError as exc:
+            error = str(exc)
+        with self._lock:
+            s = self._stats
+            if error is not None:
+                self._stats = ScanBridgeStats(
+                    s.received + 1, s.good, s.dropped_bad + 1, s.superseded,
+                    s.beams_invalidated, error,
+                )  # fmt: skip
+            else:
+                superseded = self._latest is not None and self._latest.seq > self._consumed_seq
+                self._latest = ScanSample(
+                    decoded.scan, s.good + 1, now_s, key_expr or self.key_expr
+                )
+                self._stats = ScanBridgeStats(
+                    s.received + 1, s.good + 1, s.dropped_bad, s.superseded + superseded,
+                    s.beams_invalidated + decoded.n_invalidated, s.last_error,
+                )  # fmt: skip
+            wake = not self._wake_pending
+            self._wake_pending = True
+        loop = self._loop
+        if wake and loop is not None:
+            # A closed loop while Zenoh still delivers: nobody is waiting any more.
+            with contextlib.suppress(RuntimeError):
+                loop.call_soon_threadsafe(self._wake)
+
+    # -- event loop --------------------------------------------------------------------------
+
+    def _wake(self) -> None:
+        with self._lock:
+            self._wake_pending = False
+            stats = self._stats
+        if self._event is not None:
+            self._event.set()
+        new_bad = stats.dropped_bad - self._bad_at_last_warn
+        now_s = self._clock()
+        if new_bad > 0 and now_s - self._last_warn_s >= self._warn_interval_s:
+            self._logger.warning(
+                "dropped %d bad scan payload(s) on %s (total %d of %d); last: %s",
+                new_bad, self.key_expr, stats.dropped_bad, stats.received, stats.last_error,
+            )  # fmt: skip
+            self._bad_at_last_warn = stats.dropped_bad
+            self._last_warn_s = now_s
+
+    def latest(self) -> ScanSample | None:
+        """The newest good scan, or None before the first one (does not consume it)."""
+        with self._lock:
+            return self._latest
+
+    async def wait_next(self, timeout_s: float) -> ScanSample | None:
+        """The newest good scan not yet returned by ``wait_next``; None after ``timeout_s``.
+
+        Returns at once if one is already waiting. Scans that arrived in between and were
+        replaced are counted in ``stats().superseded``. One consumer per bridge.
+        """
+        event = self._event
+        if event is None:
+            raise RuntimeError("ScanBridge.wait_next() before start()")
+        try:
+            async with asyncio.timeout(timeout_s):
+                while True:
+                    with self._lock:
+                        sample = self._latest
+                        if sample is not None and sample.seq > self._consumed_seq:
+                            self._consumed_seq = sample.seq
+                            return sample
+                        event.clear()
+                    await event.wait()
+        except TimeoutError:
+            return None
+
+    @property
+    def last_good_s(self) -> float | None:
+        """Bridge-clock time the newest good scan arrived [s], None before any."""
+        sample = self.latest()
+        return None if sample is None else sample.received_s
+
+    def age_s(self, now_s: float | None = None) -> float:
+        """Seconds since the newest good scan arrived; ``inf`` before any."""
+        last = self.last_good_s
+        if last is None:
+            return math.inf
+        return (self._clock() if now_s is None else now_s) - last
+
+    def stats(self) -> ScanBridgeStats:
+        """A snapshot of the counters."""
+        with self._lock:
+            return self._stats
+
+
+class ScanPublisher:
+    """Publish scans on ``coaa/<vehicle>/sensor/scan`` (simulated rangefinder, bridges).
+
+    Scans are latest-value data: congestion control DROP (a stale scan is worth less than a
+    blocked sensor loop), express (no batching delay), priority DATA_HIGH.
+
+    Use ``with ScanPublisher(session, "uav1") as pub: pub.publish(scan)``.
+    """
+
+    def __init__(self, session: zenoh.Session, vehicle_id: str) -> None:
+        self.key_expr = scan_key(check_vehicle_id(vehicle_id))
+        self._publisher: zenoh.Publisher | None = session.declare_publisher(
+            self.key_expr,
+            encoding=zenoh.Encoding(SCAN_ENCODING),
+            congestion_control=zenoh.CongestionControl.DROP,
+            priority=zenoh.Priority.DATA_HIGH,
+            express=True,
+        )
+
+    def publish(self, scan: Scan) -> None:
+        """Encode and publish one scan (raises ValueError if the scan itself is invalid)."""
+        self.publish_bytes(encode_scan(scan))
+
+    def publish_bytes(self, payload: bytes) -> None:
+        """Publish an already encoded payload as is."""
+        if self._publisher is None:
+            raise RuntimeError(f"ScanPublisher for {self.key_expr} is closed")
+        self._publisher.put(payload)
+
+    def close(self) -> None:
+        pub, self._publisher = self._publisher, None
+        if pub is not None:
+            undeclare(pub)
+
+    def __enter__(self) -> Self:
+        return self
+
+    def __exit__(
+        self,
+        exc_type: type[BaseException] | None,
+        exc: BaseException | None,
+        tb: TracebackType | None,
+    ) -> None:
+        self.close()
