@@ -49,7 +49,11 @@ class GridSpec:
 
     @classmethod
     def covering(
-        cls, north_min_m: float, north_max_m: float, east_min_m: float, east_max_m: float,
+        cls,
+        north_min_m: float,
+        north_max_m: float,
+        east_min_m: float,
+        east_max_m: float,
         resolution_m: float,
     ) -> GridSpec:
         """The smallest grid of the given resolution covering a NED box [m]."""
@@ -65,9 +69,7 @@ class GridSpec:
         j = np.floor((np.asarray(east_m, dtype=np.float64) - self.origin_e_m) / self.resolution_m)
         return i.astype(np.int64), j.astype(np.int64)
 
-    def cell_to_world(
-        self, i: IntArray | int, j: IntArray | int
-    ) -> tuple[FloatArray, FloatArray]:
+    def cell_to_world(self, i: IntArray | int, j: IntArray | int) -> tuple[FloatArray, FloatArray]:
         """NED centres [m] of cells (i, j)."""
         n = self.origin_n_m + (np.asarray(i, dtype=np.float64) + 0.5) * self.resolution_m
         e = self.origin_e_m + (np.asarray(j, dtype=np.float64) + 0.5) * self.resolution_m

@@ -118,7 +118,9 @@ class PlannerParams:
             if not (np.isfinite(value) and value >= 0.0):
                 raise ValueError(f"PlannerParams.{name} must be >= 0 and finite, got {value}")
         if self.accel_limit_m_s2 is not None and not self.accel_limit_m_s2 > 0.0:
-            raise ValueError(f"PlannerParams.accel_limit_m_s2 must be > 0, got {self.accel_limit_m_s2}")
+            raise ValueError(
+                f"PlannerParams.accel_limit_m_s2 must be > 0, got {self.accel_limit_m_s2}"
+            )
         if self.d_prox_m >= self.r_obs_m:
             raise ValueError("PlannerParams.d_prox_m must be smaller than r_obs_m")
 

@@ -329,7 +329,7 @@ class Planner:
     def _path_target(self, position: Vec) -> Vec | None:
         """Current path waypoint, advancing past reached ones; None when the path is done."""
         while self.path_index < self.path.shape[0]:
-            target = self.path[self.path_index]
+            target: Vec = self.path[self.path_index]
             last = self.path_index == self.path.shape[0] - 1
             if last or float(np.hypot(*(target - position))) > self.path_acceptance_m:
                 return target
@@ -395,7 +395,8 @@ class Planner:
 
     def _target_for_status(self) -> Vec:
         if self.mode is PlannerMode.FOLLOW_PATH and self.path_index < self.path.shape[0]:
-            return self.path[self.path_index].copy()
+            target: Vec = self.path[self.path_index].copy()
+            return target
         return self.current_waypoint.ne
 
     def step(self, state: VehicleState2D, scan: Scan | None, now_s: float) -> PlannerOutput:
@@ -504,12 +505,20 @@ class CoaaPlanner(Planner):
             stops = self._must_stop_at(self.mission_index)
 
         obstacles = closest_obstacles(
-            self.grid.occupied, self.grid.spec, position, self.params.r_obs_m,
+            self.grid.occupied,
+            self.grid.spec,
+            position,
+            self.params.r_obs_m,
             self.params.obstacle_mode,
         )
         p = self.params
         cmd = avoidance_command(
-            position, target, obstacles, p.v_max_m_s, p.d_prox_m, p.sigmoid_k_per_m,
+            position,
+            target,
+            obstacles,
+            p.v_max_m_s,
+            p.d_prox_m,
+            p.sigmoid_k_per_m,
             self._arrival_limit(position, target, stops),
         )
         self._d1_m = cmd.d1_m
@@ -543,7 +552,10 @@ class ContinuousAStarPlanner(Planner):
         on_last = self.path_index >= self.path.shape[0] - 1
         stops = on_last and self._must_stop_at(self.mission_index)
         obstacles = closest_obstacles(
-            self.grid.occupied, self.grid.spec, position, self.params.r_obs_m,
+            self.grid.occupied,
+            self.grid.spec,
+            position,
+            self.params.r_obs_m,
             self.params.obstacle_mode,
         )
         p = self.params

@@ -66,9 +66,12 @@ def _residuals(points: FloatArray, a: int, b: int) -> FloatArray:
     seg = points[a : b + 1]
     d = p1 - p0
     length = float(np.hypot(d[0], d[1]))
+    out: FloatArray
     if length == 0.0:
-        return np.hypot(seg[:, 0] - p0[0], seg[:, 1] - p0[1])
-    return np.abs(d[0] * (seg[:, 1] - p0[1]) - d[1] * (seg[:, 0] - p0[0])) / length
+        out = np.hypot(seg[:, 0] - p0[0], seg[:, 1] - p0[1])
+    else:
+        out = np.abs(d[0] * (seg[:, 1] - p0[1]) - d[1] * (seg[:, 0] - p0[0])) / length
+    return out
 
 
 def segment_error(points: FloatArray, a: int, b: int) -> float:

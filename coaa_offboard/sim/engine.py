@@ -1,0 +1,265 @@
+"""Offline simulation engine: the COAA* core flown against the vehicle model and a
+simulated rangefinder in a ground-truth world, faster than real time, deterministic by seed.
+
+One tick of the control loop (``rate_hz``, 20 Hz default):
+
+1. the sensor produces a scan when it is due (``RangefinderParams.rate_hz``),
+2. the planner steps (map update, vector field, filter, A* when triggered) - this is the
+   only part counted in ``cpu_s``,
+3. the command goes to the vehicle model as PX4 would receive it, and the model advances
+   one control period,
+4. the truth is checked: clearance to the nearest obstacle, collisions.
+
+The vehicle flies at constant altitude; the planner is horizontal, as in the paper.
+"""
+
+from __future__ import annotations
+
+import enum
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+from numpy.typing import NDArray
+
+from coaa_offboard.core.grid import OccupancyGrid
+from coaa_offboard.core.gridspec import GridSpec
+from coaa_offboard.core.params import PlannerParams
+from coaa_offboard.core.planner import (
+    CoaaPlanner,
+    ContinuousAStarPlanner,
+    Planner,
+    PlannerMode,
+    VehicleState2D,
+    Waypoint,
+)
+from coaa_offboard.sim.rangefinder import RangefinderParams, simulate_scan
+from coaa_offboard.sim.vehicle import Setpoint, VehicleModel, VehicleParams
+from coaa_offboard.sim.world import World
+
+
+class Algorithm(enum.Enum):
+    COAA = "coaa"
+    CONTINUOUS_ASTAR = "continuous-astar"
+
+
+@dataclass(frozen=True)
+class SimConfig:
+    """Simulation settings.
+
+    Parameters
+    ----------
+    algorithm
+        COAA* or the continuous-A* baseline.
+    max_time_s
+        Give up after this much simulated time [s].
+    altitude_m
+        Flight altitude above the take-off point [m].
+    map_resolution_m
+        Resolution of the planner's learned map M_L [m].
+    map_margin_m
+        Extra map around the world's box [m].
+    vehicle
+        Vehicle model parameters (its ``radius_m`` is the collision radius).
+    sensor
+        Rangefinder model.
+    seed
+        Seed of the sensor noise.
+    prior_map
+        Optional ``map_server`` YAML of a map learned by an earlier flight.
+    record_every
+        Keep every k-th tick of the trajectory.
+    """
+
+    algorithm: Algorithm = Algorithm.COAA
+    max_time_s: float = 600.0
+    altitude_m: float = 5.0
+    map_resolution_m: float = 0.5
+    map_margin_m: float = 10.0
+    vehicle: VehicleParams = field(default_factory=VehicleParams)
+    sensor: RangefinderParams = field(default_factory=RangefinderParams)
+    seed: int = 0
+    prior_map: Path | None = None
+    record_every: int = 2
+
+
+@dataclass
+class RunResult:
+    """Metrics of one simulated flight (units in the names)."""
+
+    world: str
+    algorithm: str
+    success: bool
+    reason: str
+    flight_time_s: float
+    path_length_m: float
+    cpu_s: float
+    astar_calls: int
+    astar_expansions: int
+    stuck_events: int
+    collisions: int
+    min_clearance_m: float
+    waypoints_reached: int
+    waypoints_total: int
+    ticks: int
+    trajectory_ne_m: NDArray[np.float64]
+    replan_points_ne_m: NDArray[np.float64]
+    grid: OccupancyGrid
+
+    def metrics(self) -> dict[str, float | int | bool | str]:
+        """The scalar metrics, for JSON."""
+        return {
+            "success": self.success,
+            "reason": self.reason,
+            "flight_time_s": round(self.flight_time_s, 3),
+            "path_length_m": round(self.path_length_m, 3),
+            "cpu_s": round(self.cpu_s, 6),
+            "astar_calls": self.astar_calls,
+            "astar_expansions": self.astar_expansions,
+            "stuck_events": self.stuck_events,
+            "collisions": self.collisions,
+            "min_clearance_m": round(self.min_clearance_m, 3),
+            "waypoints_reached": self.waypoints_reached,
+            "waypoints_total": self.waypoints_total,
+        }
+
+
+def map_spec_for(world: World, resolution_m: float, margin_m: float) -> GridSpec:
+    """The learned map's geometry: the world's box plus a margin."""
+    s = world.spec
+    return GridSpec.covering(
+        s.origin_n_m - margin_m,
+        s.origin_n_m + s.n_rows * s.resolution_m + margin_m,
+        s.origin_e_m - margin_m,
+        s.origin_e_m + s.n_cols * s.resolution_m + margin_m,
+        resolution_m,
+    )
+
+
+def make_planner(
+    params: PlannerParams,
+    grid: OccupancyGrid,
+    waypoints: Sequence[Waypoint],
+    algorithm: Algorithm,
+    vehicle_radius_m: float,
+) -> Planner:
+    """The planner of an algorithm, with A* inflation from the vehicle radius."""
+    inflation = vehicle_radius_m + 0.5 * grid.spec.resolution_m
+    if algorithm is Algorithm.COAA:
+        return CoaaPlanner(params, grid, waypoints, inflation_m=inflation)
+    return ContinuousAStarPlanner(params, grid, waypoints, inflation_m=inflation)
+
+
+def run_mission(
+    world: World,
+    params: PlannerParams,
+    config: SimConfig | None = None,
+    waypoints: Sequence[Waypoint] | None = None,
+    start_ne_m: tuple[float, float] | None = None,
+) -> RunResult:
+    """Fly one mission in ``world``; the planner starts knowing nothing (or the prior map).
+
+    Parameters
+    ----------
+    world
+        Ground truth.
+    params
+        Planner parameters.
+    config
+        Simulation settings.
+    waypoints
+        Mission; defaults to the world's suggested waypoints and goal.
+    start_ne_m
+        Take-off position; defaults to the world's start.
+    """
+    cfg = config or SimConfig()
+    if waypoints is None:
+        waypoints = [Waypoint(n, e) for n, e in (*world.waypoints, world.goal)]
+    start = start_ne_m if start_ne_m is not None else world.start
+    grid = OccupancyGrid(map_spec_for(world, cfg.map_resolution_m, cfg.map_margin_m))
+    if cfg.prior_map is not None:
+        grid.load_prior(cfg.prior_map)
+    planner = make_planner(params, grid, waypoints, cfg.algorithm, cfg.vehicle.radius_m)
+
+    dt = params.dt_s
+    alt = cfg.altitude_m
+    model = VehicleModel(cfg.vehicle, initial_position_ned_m=(start[0], start[1], -alt), armed=True)
+    rng = np.random.default_rng(cfg.seed)
+    sensor_period = 1.0 / cfg.sensor.rate_hz
+    next_scan_s = 0.0
+    radius = cfg.vehicle.radius_m
+
+    traj: list[tuple[float, float]] = [start]
+    replans: list[tuple[float, float]] = []
+    cpu_s = 0.0
+    collisions = 0
+    in_collision = False
+    min_clearance = float("inf")
+    path_length = 0.0
+    t = 0.0
+    ticks = 0
+    reason = "timeout"
+    state = model.state
+    last_calls = 0
+    while t < cfg.max_time_s:
+        pos = state.position_ned_m[:2].copy()
+        scan = None
+        if t + 1e-9 >= next_scan_s:
+            scan = simulate_scan(world, pos[0], pos[1], state.yaw_rad, cfg.sensor, t, rng)
+            next_scan_s += sensor_period
+        vs = VehicleState2D(pos, state.velocity_ned_m_s[:2].copy(), state.yaw_rad)
+        c0 = time.process_time()
+        out = planner.step(vs, scan, t)
+        cpu_s += time.process_time() - c0
+        if out.status.astar_calls != last_calls:
+            replans.append((float(pos[0]), float(pos[1])))
+            last_calls = out.status.astar_calls
+        if planner.mode is PlannerMode.DONE:
+            reason = "mission complete"
+            break
+        if out.hold_position:
+            sp = Setpoint.position(float(pos[0]), float(pos[1]), -alt)
+        else:
+            v = out.velocity_ne_m_s
+            sp = Setpoint(
+                position_ned_m=(float("nan"), float("nan"), -alt),
+                velocity_ned_m_s=(float(v[0]), float(v[1]), float("nan")),
+            )
+        state = model.step(sp, dt)
+        t += dt
+        ticks += 1
+        new_pos = state.position_ned_m[:2]
+        path_length += float(np.hypot(*(new_pos - pos)))
+        clearance = float(world.clearance_m(float(new_pos[0]), float(new_pos[1])))
+        min_clearance = min(min_clearance, clearance)
+        colliding = clearance < radius
+        if colliding and not in_collision:
+            collisions += 1
+        in_collision = colliding
+        if ticks % cfg.record_every == 0:
+            traj.append((float(new_pos[0]), float(new_pos[1])))
+    traj.append((float(state.position_ned_m[0]), float(state.position_ned_m[1])))
+    c = planner.counters
+    reached = planner.mission_index + (1 if planner.done else 0)
+    return RunResult(
+        world=world.name,
+        algorithm=cfg.algorithm.value,
+        success=planner.done and collisions == 0,
+        reason=reason if collisions == 0 else f"{reason}, {collisions} collision(s)",
+        flight_time_s=t,
+        path_length_m=path_length,
+        cpu_s=cpu_s,
+        astar_calls=c.astar_calls,
+        astar_expansions=c.astar_expansions,
+        stuck_events=c.stuck_events,
+        collisions=collisions,
+        min_clearance_m=min_clearance,
+        waypoints_reached=reached,
+        waypoints_total=len(waypoints),
+        ticks=ticks,
+        trajectory_ne_m=np.asarray(traj),
+        replan_points_ne_m=np.asarray(replans).reshape(-1, 2),
+        grid=grid,
+    )

@@ -1,0 +1,129 @@
+"""Obstacle avoidance, Eqs. 2-11."""
+
+from __future__ import annotations
+
+import numpy as np
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from coaa_offboard.core.avoidance import (
+    ClosestObstacles,
+    avoidance_command,
+    closest_obstacles,
+    per_obstacle_heading,
+    sigmoid_speed,
+)
+from coaa_offboard.core.gridspec import GridSpec
+from coaa_offboard.core.params import ObstacleMode
+
+V_MAX, D_PROX, K = 5.0, 3.0, 3.0
+
+
+def _obs(
+    *points: tuple[float, float], origin: tuple[float, float] = (0.0, 0.0)
+) -> ClosestObstacles:
+    p = np.array(points, dtype=np.float64).reshape(-1, 2)
+    d = np.hypot(p[:, 0] - origin[0], p[:, 1] - origin[1])
+    order = np.argsort(d)
+    return ClosestObstacles(p[order], d[order])
+
+
+def test_free_space_heads_for_target_at_full_speed() -> None:
+    cmd = avoidance_command(np.zeros(2), np.array([10.0, 0.0]), _obs(), V_MAX, D_PROX, K)
+    assert np.allclose(cmd.velocity_ne_m_s, [V_MAX, 0.0])
+
+
+def test_obstacle_dead_ahead_turns_perpendicular_towards_target_side() -> None:
+    # Target slightly east of the line through the obstacle: turn east.
+    u = per_obstacle_heading(np.zeros(2), np.array([20.0, 1.0]), np.array([5.0, 0.0]))
+    assert np.allclose(u, [0.0, 1.0])
+    u = per_obstacle_heading(np.zeros(2), np.array([20.0, -1.0]), np.array([5.0, 0.0]))
+    assert np.allclose(u, [0.0, -1.0])
+
+
+def test_obstacle_behind_is_ignored() -> None:
+    u = per_obstacle_heading(np.zeros(2), np.array([10.0, 0.0]), np.array([-3.0, 0.5]))
+    assert np.allclose(u, [1.0, 0.0])
+
+
+def test_sigmoid_is_half_vmax_at_d_prox() -> None:
+    assert sigmoid_speed(D_PROX, V_MAX, D_PROX, K) == V_MAX / 2
+    assert sigmoid_speed(np.inf, V_MAX, D_PROX, K) == V_MAX
+    assert sigmoid_speed(0.0, V_MAX, D_PROX, K) < 0.001 * V_MAX
+    assert sigmoid_speed(-500.0, V_MAX, D_PROX, 10.0) == 0.0
+
+
+def test_closer_obstacle_dominates_fusion() -> None:
+    # Obstacle 1 close, to the north-west; obstacle 2 far, north-east. Target north.
+    target = np.array([30.0, 0.0])
+    o1, o2 = (4.0, -0.2), (8.0, 0.4)
+    cmd = avoidance_command(np.zeros(2), target, _obs(o1, o2), V_MAX, D_PROX, K)
+    u1 = per_obstacle_heading(np.zeros(2), target, np.array(o1))
+    assert float(np.dot(cmd.heading_ne, u1)) > 0.8
+
+
+def test_push_back_inside_d_prox() -> None:
+    cmd = avoidance_command(np.zeros(2), np.array([10.0, 0.0]), _obs((1.0, 0.0)), V_MAX, D_PROX, K)
+    assert cmd.push_back == D_PROX / 1.0
+    assert cmd.heading_ne[0] < 0.0  # moving away from the obstacle
+
+
+@settings(max_examples=300, deadline=None)
+@given(
+    ox=st.floats(-2.9, 2.9),
+    oy=st.floats(-2.9, 2.9),
+    tx=st.floats(-50, 50),
+    ty=st.floats(-50, 50),
+    o2x=st.floats(-10, 10),
+    o2y=st.floats(-10, 10),
+)
+def test_never_heads_towards_an_obstacle_inside_d_prox(
+    ox: float, oy: float, tx: float, ty: float, o2x: float, o2y: float
+) -> None:
+    d1 = float(np.hypot(ox, oy))
+    if not 0.05 < d1 < D_PROX or np.hypot(o2x, o2y) <= d1 or np.hypot(tx, ty) < 0.1:
+        return
+    cmd = avoidance_command(
+        np.zeros(2), np.array([tx, ty]), _obs((ox, oy), (o2x, o2y)), V_MAX, D_PROX, K
+    )
+    u_p2o = np.array([ox, oy]) / d1
+    assert float(np.dot(cmd.heading_ne, u_p2o)) < 0.0
+    assert 0.0 <= cmd.speed_limit_m_s < V_MAX / 2
+
+
+def _two_palms() -> tuple[np.ndarray, GridSpec]:
+    spec = GridSpec(-10.0, -10.0, 0.25, 80, 80)
+    occ = np.zeros(spec.shape, dtype=bool)
+    ii, jj = np.meshgrid(np.arange(80), np.arange(80), indexing="ij")
+    n, e = spec.cell_to_world(ii, jj)
+    occ |= np.hypot(n - 4.0, e - 1.0) < 1.0  # palm A, closest
+    occ |= np.hypot(n - 4.0, e + 5.0) < 1.0  # palm B
+    return occ, spec
+
+
+def test_cells_mode_returns_two_cells_of_one_obstacle() -> None:
+    occ, spec = _two_palms()
+    obs = closest_obstacles(occ, spec, np.zeros(2), 10.0, ObstacleMode.CELLS)
+    assert obs.count == 2
+    assert np.all(np.hypot(obs.points_ne_m[:, 0] - 4.0, obs.points_ne_m[:, 1] - 1.0) < 1.0)
+    assert obs.distances_m[0] <= obs.distances_m[1]
+
+
+def test_distinct_mode_returns_one_point_per_obstacle() -> None:
+    occ, spec = _two_palms()
+    obs = closest_obstacles(occ, spec, np.zeros(2), 10.0, ObstacleMode.DISTINCT)
+    assert obs.count == 2
+    assert np.hypot(obs.points_ne_m[0, 0] - 4.0, obs.points_ne_m[0, 1] - 1.0) < 1.0
+    assert np.hypot(obs.points_ne_m[1, 0] - 4.0, obs.points_ne_m[1, 1] + 5.0) < 1.0
+    # The closest cell of palm B is the true closest one (brute force).
+    ii, jj = np.nonzero(occ)
+    n, e = spec.cell_to_world(ii, jj)
+    in_b = np.hypot(n - 4.0, e + 5.0) < 1.0
+    assert np.isclose(obs.distances_m[1], np.min(np.hypot(n[in_b], e[in_b])))
+
+
+def test_obstacles_beyond_r_obs_are_ignored() -> None:
+    occ, spec = _two_palms()
+    obs = closest_obstacles(occ, spec, np.array([-9.0, 0.0]), 10.0)
+    assert obs.count == 0
+    assert obs.d1_m == np.inf
