@@ -224,7 +224,7 @@ def test_encoding_check() -> None:
     check_scan_encoding(codec.SCAN_ENCODING)
     check_scan_encoding("zenoh/bytes")
     check_scan_encoding("application/octet-stream")
-    with pytest.raises(PayloadError, match="coaa.scan.v2"):
+    with pytest.raises(PayloadError, match=r"coaa\.scan\.v2"):
         check_scan_encoding("application/octet-stream;coaa.scan.v2")
     with pytest.raises(PayloadError, match="application/json"):
         check_scan_encoding("application/json")
@@ -269,9 +269,7 @@ _VALID = encode_scan(
     st.binary(max_size=16),
 )
 @settings(max_examples=500, deadline=None)
-def test_fuzz_mutated_valid_payload(
-    flips: list[tuple[int, int]], cut: int, junk: bytes
-) -> None:
+def test_fuzz_mutated_valid_payload(flips: list[tuple[int, int]], cut: int, junk: bytes) -> None:
     buf = bytearray(_VALID)
     for pos, byte in flips:
         buf[pos] = byte
