@@ -1,0 +1,30 @@
+# Factory floor, second run: same route, starting from the map the first run learned
+# (the paper's Figure 8b). prior_map is resolved against this file's folder; it need not
+# exist when the mission is loaded (the first flight writes it), only when it is flown.
+version: 1
+name: factory_floor_second_run
+description: Factory floor inventory, second run with the map learned by the first.
+frame: local_ned
+altitude_m: 2.5
+cruise_speed_m_s: 2.0
+v_max_m_s: 3.0
+acceptance_radius_m: 1.0
+waypoints:
+  - {name: aisle-3, north_m: 30.0, east_m: 8.0, hold_s: 2.0}
+  - {name: target, north_m: 55.0, east_m: 35.0}
+planner:
+  r_obs_m: 8.0
+  d_prox_m: 1.5
+  danger_radius_m: 1.5
+  map_resolution_m: 0.25
+  sam_tolerance_m: 0.25
+  stuck_speed_m_s: 0.2
+prior_map: learned/factory_floor_map.yaml
+geofence:
+  - {north_m: -2.0, east_m: -2.0}
+  - {north_m: 62.0, east_m: -2.0}
+  - {north_m: 62.0, east_m: 42.0}
+  - {north_m: -2.0, east_m: 42.0}
+end_action: land
+sim:
+  world: {type: factory_floor}
