@@ -50,7 +50,9 @@ class VehicleParams:
     ----------
     xy_vel_p_acc, xy_vel_i_acc, xy_vel_d_acc
         Horizontal velocity loop gains ``MPC_XY_VEL_P_ACC`` [1/s], ``_I_ACC`` [1/s^2],
-        ``_D_ACC`` [-].
+        ``_D_ACC`` [-]. Defaults 2.0 / 0.38 / 0.48 are effective values fitted to the
+        recorded SIH step responses (PX4's parameters are 1.8 / 0.4 / 0.2; with them the
+        model's knee is sharper, t63 0.91 s instead of PX4's 1.05 s).
     accel_lpf_hz
         Cut-off of the low-pass on the measured acceleration used by the D term
         (``MPC_VELD_LP``) [Hz].
@@ -61,7 +63,8 @@ class VehicleParams:
     xy_vel_max_m_s
         ``MPC_XY_VEL_MAX``, horizontal velocity setpoint limit [m/s].
     z_p
-        ``MPC_Z_P``, vertical position gain [1/s].
+        ``MPC_Z_P``-like vertical position gain [1/s]; 0.8 fits the recorded take-off (PX4's
+        default 1.0 shaped by its jerk-limited auto trajectory).
     z_vel_p_acc, z_vel_i_acc, z_vel_d_acc
         ``MPC_Z_VEL_P_ACC`` [1/s], ``_I_ACC`` [1/s^2], ``_D_ACC`` [-].
     z_vel_max_up_m_s, z_vel_max_dn_m_s
@@ -71,36 +74,40 @@ class VehicleParams:
     actuator_delay_s
         Dead time between the commanded and the produced acceleration [s].
     thrust_lag_s
-        Time constant of the first-order lag after the dead time [s].
+        Time constant of the first-order lag after the dead time [s] (fitted: 0.215).
     drag_per_s
-        Linear drag ``SIH_KDV`` divided by mass [1/s]; near 0 for a real airframe.
+        Linear drag ``SIH_KDV`` divided by mass [1/s] (fitted: 1.05, SIH's is 1.0); near 0
+        for a real airframe.
     takeoff_speed_m_s
         ``MPC_TKO_SPEED``, climb rate of a take-off [m/s] (used by the mock's TAKEOFF).
     land_speed_m_s
         ``MPC_LAND_SPEED``, descent rate of a landing [m/s] (used by the mock's LAND).
     takeoff_spool_s
         Time on the ground between a climb request and thrust building up (spool-up plus
-        the invisible part of PX4's take-off ramp) [s].
+        the invisible part of PX4's take-off ramp) [s]; 3.9 fitted to the recorded
+        take-off (lift-off 4.3 s after the command).
     takeoff_ramp_s
-        ``MPC_TKO_RAMP_T``-like ramp of the climb-rate limit after the spool-up [s].
+        ``MPC_TKO_RAMP_T``-like ramp of the climb-rate limit after the spool-up [s]; 2.6
+        fitted to the recorded take-off.
     hold_acc_m_s2
-        ``MPC_ACC_HOR``-like peak deceleration of the HOLD braking reference [m/s^2].
+        ``MPC_ACC_HOR``-like peak deceleration of the HOLD braking reference [m/s^2];
+        2.5 fitted to the recorded HOLD from 4.5 m/s (E4c).
     hold_jerk_m_s3
-        ``MPC_JERK_AUTO``-like jerk of the HOLD braking reference [m/s^3].
+        ``MPC_JERK_AUTO``-like jerk of the HOLD braking reference [m/s^3]; 3.0 fitted to E4c.
     yaw_rate_max_deg_s
         ``MPC_YAWRAUTO_MAX``, yaw rate limit [deg/s].
     radius_m
         Radius of the vehicle for collision checks by others [m].
     """
 
-    xy_vel_p_acc: float = 1.8
-    xy_vel_i_acc: float = 0.4
-    xy_vel_d_acc: float = 0.2
+    xy_vel_p_acc: float = 2.0
+    xy_vel_i_acc: float = 0.38
+    xy_vel_d_acc: float = 0.48
     accel_lpf_hz: float = 5.0
     tilt_max_deg: float = 45.0
     xy_p: float = 0.95
     xy_vel_max_m_s: float = 12.0
-    z_p: float = 1.0
+    z_p: float = 0.8
     z_vel_p_acc: float = 4.0
     z_vel_i_acc: float = 2.0
     z_vel_d_acc: float = 0.0
@@ -108,14 +115,14 @@ class VehicleParams:
     z_vel_max_dn_m_s: float = 1.5
     z_acc_max_m_s2: float = GRAVITY_M_S2
     actuator_delay_s: float = 0.12
-    thrust_lag_s: float = 0.2
-    drag_per_s: float = 1.0
+    thrust_lag_s: float = 0.215
+    drag_per_s: float = 1.05
     takeoff_speed_m_s: float = 1.5
     land_speed_m_s: float = 0.7
-    takeoff_spool_s: float = 4.0
-    takeoff_ramp_s: float = 1.0
-    hold_acc_m_s2: float = 3.0
-    hold_jerk_m_s3: float = 4.0
+    takeoff_spool_s: float = 3.9
+    takeoff_ramp_s: float = 2.6
+    hold_acc_m_s2: float = 2.5
+    hold_jerk_m_s3: float = 3.0
     yaw_rate_max_deg_s: float = 45.0
     radius_m: float = 0.4
 
