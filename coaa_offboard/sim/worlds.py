@@ -401,7 +401,7 @@ def random_map(
     kind
         ``"scattered"``: discs of radius 0.5-2.5 m covering ~12 %; ``"blocks"``: axis-aligned
         rectangles 1.5-8 m covering ~18 %; ``"forest"``: dense trunks of radius 0.15-0.4 m,
-        0.08 per m^2, at least 2 m apart; ``"maze"``: a depth-first-search maze of
+        0.1 per m^2, at least 1.8 m apart; ``"maze"``: a depth-first-search maze of
         ``maze_cell_m`` cells with 0.4 m walls and 5 % of inner walls removed (dead ends,
         concave pockets and a few loops, like the paper's map 4).
     seed
@@ -475,9 +475,9 @@ def _draw_field(canvas: _Canvas, rng: np.random.Generator, kind: str, size_m: fl
             n, e = rng.uniform(0.0, size_m, 2)
             canvas.rect(float(n), float(n + h), float(e), float(e + w))
     else:  # forest
-        target = int(0.08 * area)
+        target = int(0.1 * area)
         trunks: list[tuple[float, float]] = []
-        cell = 2.0  # bucket grid for the 2 m minimum spacing
+        cell = 1.8  # bucket grid for the 1.8 m minimum spacing
         buckets: dict[tuple[int, int], list[tuple[float, float]]] = {}
         for _ in range(20 * target):
             if len(trunks) == target:
