@@ -92,3 +92,18 @@ def test_takeoff_matches_the_recorded_climb() -> None:
 
     for frac in (0.1, 0.5, 0.9):
         assert t_frac(z, frac) == pytest.approx(t_frac(truth.position_ned_m[:, 2], frac), abs=0.4)
+
+
+def test_bench_json_output(capsys: pytest.CaptureFixture[str]) -> None:
+    import argparse
+    import json
+
+    from coaa_offboard.bench import vehicle_bench
+
+    parser = argparse.ArgumentParser()
+    vehicle_bench.add_arguments(parser)
+    assert vehicle_bench.run(parser.parse_args(["--json"])) == 0
+    out = json.loads(capsys.readouterr().out)
+    names = [s["name"] for s in out["segments"]]
+    assert set(STEP_SEGMENTS) <= set(names)
+    assert out["summary"]["step_rms_estimate_max_m_s"] < 0.2
