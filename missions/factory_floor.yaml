@@ -1,5 +1,7 @@
 # Factory floor, first run: no prior map; the planner learns the floor as it flies
-# (the paper's Figure 8a). The factory_floor world is about 60 m (north) x 40 m (east).
+# (the paper's Figure 8a). The factory_floor world is 40 m (north) x 60 m (east); take-off
+# at its start in hall A's south-west corner (the NED origin), through the doorway into the
+# warehouse, to the east end of an aisle.
 # The learned map this flight writes is used by factory_floor_second_run.yaml.
 version: 1
 name: factory_floor
@@ -10,8 +12,8 @@ cruise_speed_m_s: 2.0
 v_max_m_s: 3.0
 acceptance_radius_m: 1.0
 waypoints:
-  - {name: aisle-3, north_m: 30.0, east_m: 8.0, hold_s: 2.0}
-  - {name: target, north_m: 55.0, east_m: 35.0}
+  - {name: hall-B door, north_m: 4.5, east_m: 23.0, hold_s: 2.0}
+  - {name: target, north_m: 27.9, east_m: 52.0}
 planner:
   r_obs_m: 8.0
   d_prox_m: 1.5
@@ -20,10 +22,10 @@ planner:
   sam_tolerance_m: 0.25
   stuck_speed_m_s: 0.2
 geofence:
-  - {north_m: -2.0, east_m: -2.0}
-  - {north_m: 62.0, east_m: -2.0}
-  - {north_m: 62.0, east_m: 42.0}
-  - {north_m: -2.0, east_m: 42.0}
+  - {north_m: -3.0, east_m: -3.0}
+  - {north_m: 37.0, east_m: -3.0}
+  - {north_m: 37.0, east_m: 57.0}
+  - {north_m: -3.0, east_m: 57.0}
 end_action: land
 sim:
   world: {type: factory_floor}

@@ -10,8 +10,8 @@ cruise_speed_m_s: 2.0
 v_max_m_s: 3.0
 acceptance_radius_m: 1.0
 waypoints:
-  - {name: aisle-3, north_m: 30.0, east_m: 8.0, hold_s: 2.0}
-  - {name: target, north_m: 55.0, east_m: 35.0}
+  - {name: hall-B door, north_m: 4.5, east_m: 23.0, hold_s: 2.0}
+  - {name: target, north_m: 27.9, east_m: 52.0}
 planner:
   r_obs_m: 8.0
   d_prox_m: 1.5
@@ -21,10 +21,10 @@ planner:
   stuck_speed_m_s: 0.2
 prior_map: learned/factory_floor_map.yaml
 geofence:
-  - {north_m: -2.0, east_m: -2.0}
-  - {north_m: 62.0, east_m: -2.0}
-  - {north_m: 62.0, east_m: 42.0}
-  - {north_m: -2.0, east_m: 42.0}
+  - {north_m: -3.0, east_m: -3.0}
+  - {north_m: 37.0, east_m: -3.0}
+  - {north_m: 37.0, east_m: 57.0}
+  - {north_m: -3.0, east_m: 57.0}
 end_action: land
 sim:
   world: {type: factory_floor}

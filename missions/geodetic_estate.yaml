@@ -1,5 +1,6 @@
 # A route given as latitude/longitude, converted to local NED about home. In simulation
-# home is PX4 SITL's default home and the palm estate world starts there. On a vehicle, omit
+# home is PX4 SITL's default home and the palm estate world (seed 7) starts there; the
+# points are that world's suggested stops and target. On a vehicle, omit
 # `home` to convert about the vehicle's home at run time.
 version: 1
 name: geodetic_estate
@@ -10,14 +11,14 @@ altitude_m: 5.0
 cruise_speed_m_s: 4.0
 acceptance_radius_m: 1.5
 waypoints:
-  - {name: p1, lat_deg: 47.3980253, lon_deg: 8.5458929}   # ~ N 31.5 m, E 22.5 m
-  - {name: p2, lat_deg: 47.3982681, lon_deg: 8.5464908}   # ~ N 58.5 m, E 67.5 m
-  - {name: target, lat_deg: 47.3985109, lon_deg: 8.5461321}  # ~ N 85.5 m, E 40.5 m
+  - {name: stop-1, lat_deg: 47.3979655, lon_deg: 8.5466070}   # N 24.85 m, E 76.25 m
+  - {name: stop-2, lat_deg: 47.3983468, lon_deg: 8.5458870}   # N 67.25 m, E 22.05 m
+  - {name: target, lat_deg: 47.3985168, lon_deg: 8.5468362}   # N 86.15 m, E 93.5 m
 geofence:
-  - {lat_deg: 47.3976521, lon_deg: 8.5454611}
-  - {lat_deg: 47.3987313, lon_deg: 8.5454611}
-  - {lat_deg: 47.3987312, lon_deg: 8.5470555}
-  - {lat_deg: 47.3976521, lon_deg: 8.5470554}
+  - {lat_deg: 47.3977060, lon_deg: 8.5455409}   # N -4, E -4
+  - {lat_deg: 47.3985514, lon_deg: 8.5455409}   # N 90, E -4
+  - {lat_deg: 47.3985514, lon_deg: 8.5468827}   # N 90, E 97
+  - {lat_deg: 47.3977060, lon_deg: 8.5468827}   # N -4, E 97
 end_action: rtl
 sim:
   world: {type: palm_estate, seed: 7}

@@ -1,4 +1,5 @@
-# Generated 'forest' world, about 60 x 60 m, take-off at its start (the NED origin).
+# Generated 'forest' world, 60 x 60 m; take-off at its start (world 4, 4 = the NED origin),
+# target at the opposite corner.
 version: 1
 name: random_forest
 description: Dense forest of trunks, slow and distinct obstacles.
@@ -11,11 +12,11 @@ planner:
   d_prox_m: 2.0
   danger_radius_m: 2.0
 waypoints:
-  - {north_m: 55.0, east_m: 55.0}
+  - {north_m: 52.0, east_m: 52.0}
 geofence:
-  - {north_m: -5.0, east_m: -5.0}
-  - {north_m: 65.0, east_m: -5.0}
-  - {north_m: 65.0, east_m: 65.0}
-  - {north_m: -5.0, east_m: 65.0}
+  - {north_m: -4.0, east_m: -4.0}
+  - {north_m: 56.0, east_m: -4.0}
+  - {north_m: 56.0, east_m: 56.0}
+  - {north_m: -4.0, east_m: 56.0}
 sim:
   world: {type: random, kind: forest, seed: 1}
