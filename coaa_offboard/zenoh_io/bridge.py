@@ -42,6 +42,16 @@ def undeclare(entity: Any) -> None:
     entity.undeclare()
 
 
+def has_subscribers(publisher: zenoh.Publisher) -> bool:
+    """Whether a subscriber matches ``publisher``.
+
+    The stub declares ``matching_status`` as ``bool`` but zenoh 1.x returns a
+    ``MatchingStatus`` object (always truthy); read its ``matching`` flag.
+    """
+    status: Any = publisher.matching_status
+    return bool(getattr(status, "matching", status))
+
+
 @dataclass(frozen=True)
 class ScanSample:
     """A good scan as the control loop gets it.
@@ -292,6 +302,11 @@ class ScanPublisher:
             priority=zenoh.Priority.DATA_HIGH,
             express=True,
         )
+
+    @property
+    def has_subscribers(self) -> bool:
+        """Whether any subscriber (a bridge, a logger) currently matches the scan key."""
+        return self._publisher is not None and has_subscribers(self._publisher)
 
     def publish(self, scan: Scan) -> None:
         """Encode and publish one scan (raises ValueError if the scan itself is invalid)."""

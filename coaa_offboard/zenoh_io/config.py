@@ -97,24 +97,28 @@ class ZenohSettings:
         Loopback endpoints to listen on; default: try :data:`DEFAULT_ENDPOINT`.
     mode
         Zenoh mode for the built-in config.
+    rendezvous
+        The endpoint the first process listens on and the others connect to.
     """
 
     config_file: Path | None = None
     connect: tuple[str, ...] = ()
     listen: tuple[str, ...] = ()
     mode: Mode = "peer"
+    rendezvous: str = DEFAULT_ENDPOINT
 
     def __post_init__(self) -> None:
         if self.config_file is None:
-            for endpoint in (*self.listen, *self.connect):
+            for endpoint in (*self.listen, *self.connect, self.rendezvous):
                 check_loopback_endpoint(endpoint)
 
 
 def open_session(settings: ZenohSettings = ZenohSettings()) -> zenoh.Session:
     """Open a Zenoh session for ``settings`` (use it in a ``with`` block).
 
-    With no file, no listen and no connect endpoint: listen on :data:`DEFAULT_ENDPOINT`, or
-    if another process holds it, listen on an ephemeral loopback port and connect to it.
+    With no file, no listen and no connect endpoint: listen on ``settings.rendezvous``
+    (:data:`DEFAULT_ENDPOINT`), or if another process holds it, listen on an ephemeral
+    loopback port and connect to it. Client mode connects to ``connect`` or the rendezvous.
 
     Raises
     ------
@@ -131,21 +135,20 @@ def open_session(settings: ZenohSettings = ZenohSettings()) -> zenoh.Session:
         listen = settings.listen
         if settings.mode == "peer" and not listen:
             listen = (EPHEMERAL_ENDPOINT,)
-        connect = settings.connect or ((DEFAULT_ENDPOINT,) if not settings.listen else ())
+        connect = settings.connect or ((settings.rendezvous,) if not settings.listen else ())
         conf = loopback_config(mode=settings.mode, listen=listen, connect=connect)
         try:
             return zenoh.open(conf)
         except zenoh.ZError as exc:
             raise ConfigError(f"cannot open Zenoh session ({listen}, {connect}): {exc}") from exc
+    rendezvous = settings.rendezvous
     try:
-        return zenoh.open(loopback_config(mode=settings.mode, listen=(DEFAULT_ENDPOINT,)))
+        return zenoh.open(loopback_config(mode=settings.mode, listen=(rendezvous,)))
     except zenoh.ZError:
         pass  # the rendezvous port is taken: another coaa process (or zenohd) holds it
     try:
         return zenoh.open(
-            loopback_config(
-                mode=settings.mode, listen=(EPHEMERAL_ENDPOINT,), connect=(DEFAULT_ENDPOINT,)
-            )
+            loopback_config(mode=settings.mode, listen=(EPHEMERAL_ENDPOINT,), connect=(rendezvous,))
         )
     except zenoh.ZError as exc:
-        raise ConfigError(f"cannot open Zenoh session on {DEFAULT_ENDPOINT}: {exc}") from exc
+        raise ConfigError(f"cannot open Zenoh session on {rendezvous}: {exc}") from exc
