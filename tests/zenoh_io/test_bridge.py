@@ -32,8 +32,9 @@ class FakeClock:
 
 
 async def _until(cond: Callable[[], bool], timeout_s: float = 5.0) -> None:
+    """Poll a condition that Zenoh threads make true (no event to wait on from here)."""
     async with asyncio.timeout(timeout_s):
-        while not cond():
+        while not cond():  # noqa: ASYNC110
             await asyncio.sleep(0.005)
 
 
@@ -137,33 +138,35 @@ def test_bad_payloads_dropped_counted_and_warned_rate_limited(
 
     async def run() -> None:
         clock = FakeClock(100.0)
-        with ScanBridge(b, "uav1", clock=clock, warn_interval_s=5.0) as bridge:
-            with ScanPublisher(a, "uav1") as pub:
-                await _until(_matched(pub))
-                pub.publish_bytes(good)
-                await _until(lambda: bridge.stats().good == 1)
-                for payload in bad_payloads:
-                    pub.publish_bytes(payload)
-                # declared as JSON: dropped even though the bytes are a valid scan
-                a.put(scan_key("uav1"), good, encoding=zenoh.Encoding("application/json"))
-                # a newer sensor announcing v2 in its schema
-                a.put(scan_key("uav1"), good, encoding="application/octet-stream;coaa.scan.v2")
-                await _until(lambda: bridge.stats().received == 9)
-                await asyncio.sleep(0.05)  # let the pending wake-up run
-                stats = bridge.stats()
-                assert (stats.good, stats.dropped_bad) == (1, 8)
-                assert stats.last_error is not None and "coaa.scan.v2" in stats.last_error
-                sample = bridge.latest()
-                assert sample is not None and sample.scan.timestamp_s == 7.0  # nothing invented
-                warnings = [r for r in caplog.records if r.levelno == logging.WARNING]
-                assert len(warnings) == 1  # the rest fall inside the 5 s interval
-                clock.t_s = 106.0
-                pub.publish_bytes(b"more garbage")
-                await _until(lambda: bridge.stats().dropped_bad == 9)
-                await asyncio.sleep(0.05)
-                warnings = [r for r in caplog.records if r.levelno == logging.WARNING]
-                assert len(warnings) == 2
-                assert "total 9 of 10" in warnings[1].getMessage()
+        with (
+            ScanBridge(b, "uav1", clock=clock, warn_interval_s=5.0) as bridge,
+            ScanPublisher(a, "uav1") as pub,
+        ):
+            await _until(_matched(pub))
+            pub.publish_bytes(good)
+            await _until(lambda: bridge.stats().good == 1)
+            for payload in bad_payloads:
+                pub.publish_bytes(payload)
+            # declared as JSON: dropped even though the bytes are a valid scan
+            a.put(scan_key("uav1"), good, encoding=zenoh.Encoding("application/json"))
+            # a newer sensor announcing v2 in its schema
+            a.put(scan_key("uav1"), good, encoding="application/octet-stream;coaa.scan.v2")
+            await _until(lambda: bridge.stats().received == 9)
+            await asyncio.sleep(0.05)  # let the pending wake-up run
+            stats = bridge.stats()
+            assert (stats.good, stats.dropped_bad) == (1, 8)
+            assert stats.last_error is not None and "coaa.scan.v2" in stats.last_error
+            sample = bridge.latest()
+            assert sample is not None and sample.scan.timestamp_s == 7.0  # nothing invented
+            warnings = [r for r in caplog.records if r.levelno == logging.WARNING]
+            assert len(warnings) == 1  # the rest fall inside the 5 s interval
+            clock.t_s = 106.0
+            pub.publish_bytes(b"more garbage")
+            await _until(lambda: bridge.stats().dropped_bad == 9)
+            await asyncio.sleep(0.05)
+            warnings = [r for r in caplog.records if r.levelno == logging.WARNING]
+            assert len(warnings) == 2
+            assert "total 9 of 10" in warnings[1].getMessage()
 
     with caplog.at_level(logging.WARNING, logger="coaa_offboard.zenoh_io.bridge"):
         asyncio.run(run())
