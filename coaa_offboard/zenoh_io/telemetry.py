@@ -5,7 +5,8 @@ encodes it to JSON and publishes it with congestion control DROP. State, command
 status are latest-value (a message replaced before the worker got to it is counted as
 superseded, the newest always goes out); events are kept in a bounded queue (the oldest are
 dropped and counted when it is full). A slow or stuck subscriber therefore costs the control
-loop nothing: at worst telemetry is dropped.
+loop nothing: at worst telemetry is dropped. State, command and planner messages that no
+subscriber matches are not even encoded (counted as ``unmatched``); events always go out.
 
 :class:`StatusQueryable` answers ``z_get`` on ``coaa/<vehicle>/status`` and
 ``coaa/<vehicle>/map`` with the latest snapshot the app handed to it.
@@ -24,7 +25,7 @@ from typing import Any, Self
 
 import zenoh
 
-from coaa_offboard.zenoh_io.bridge import undeclare
+from coaa_offboard.zenoh_io.bridge import has_subscribers, undeclare
 from coaa_offboard.zenoh_io.codec import JSON_ENCODING, TELEMETRY_VERSION, encode_json
 from coaa_offboard.zenoh_io.keys import (
     COMMAND,
@@ -45,13 +46,18 @@ SnapshotFn = Callable[[], Snapshot]
 
 @dataclass(frozen=True)
 class TelemetryStats:
-    """Counters of a :class:`TelemetryPublisher` (a snapshot)."""
+    """Counters of a :class:`TelemetryPublisher` (a snapshot).
+
+    After :meth:`TelemetryPublisher.flush`, ``submitted == published + superseded +
+    dropped_events + unmatched + errors``.
+    """
 
     submitted: int = 0
     published: int = 0
     superseded: int = 0
     dropped_events: int = 0
     errors: int = 0
+    unmatched: int = 0
 
 
 class TelemetryPublisher:
@@ -137,7 +143,7 @@ class TelemetryPublisher:
                 self._slots[topic] = stamped
             self._stats = TelemetryStats(
                 s.submitted + 1, s.published, s.superseded + superseded,
-                s.dropped_events + dropped, s.errors,
+                s.dropped_events + dropped, s.errors, s.unmatched,
             )  # fmt: skip
             self._cond.notify()
 
@@ -180,10 +186,14 @@ class TelemetryPublisher:
                 self._slots.clear()
                 self._events.clear()
                 self._busy = True
-            published = errors = 0
+            published = errors = unmatched = 0
             for topic, msg in batch:
+                pub = self._publishers[topic]
+                if topic != EVENTS and not has_subscribers(pub):
+                    unmatched += 1  # nobody listens: save the JSON encoding
+                    continue
                 try:
-                    self._publishers[topic].put(encode_json(msg))
+                    pub.put(encode_json(msg))
                     published += 1
                 except Exception:  # a bad message must not kill telemetry
                     errors += 1
@@ -192,7 +202,7 @@ class TelemetryPublisher:
                 s = self._stats
                 self._stats = TelemetryStats(
                     s.submitted, s.published + published, s.superseded, s.dropped_events,
-                    s.errors + errors,
+                    s.errors + errors, s.unmatched + unmatched,
                 )  # fmt: skip
                 self._busy = False
                 self._cond.notify_all()
