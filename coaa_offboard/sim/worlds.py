@@ -17,7 +17,6 @@ import itertools
 import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, replace
-from importlib import resources
 from pathlib import Path
 from typing import Any
 
@@ -27,6 +26,7 @@ from scipy import ndimage
 
 from coaa_offboard.core.gridspec import GridSpec
 from coaa_offboard.core.mapio import OCCUPIED, UNKNOWN, load_map_server
+from coaa_offboard.core.movingai import load_map, packaged_map_dir
 from coaa_offboard.errors import ConfigError
 from coaa_offboard.sim.world import PointNE, World
 
@@ -544,36 +544,9 @@ def _draw_maze(
 # --------------------------------------------------------------------------- map files
 
 
-MOVINGAI_BLOCKED = frozenset("@OTW")
-"""MovingAI terrain that blocks a flying vehicle: out of bounds, trees, water."""
-
-
-def _read_movingai(path: Path) -> NDArray[np.bool_]:
-    """Blocked cells ``[i = y, j = x]`` of a MovingAI ``.map`` file."""
-    try:
-        lines = path.read_text(encoding="ascii").splitlines()
-    except (OSError, UnicodeDecodeError) as exc:
-        raise ConfigError(f"{path}: cannot read MovingAI map ({exc})") from exc
-    header: dict[str, str] = {}
-    k = 0
-    while k < len(lines) and lines[k].strip() != "map":
-        parts = lines[k].split()
-        if len(parts) == 2:
-            header[parts[0]] = parts[1]
-        k += 1
-    try:
-        height, width = int(header["height"]), int(header["width"])
-    except (KeyError, ValueError) as exc:
-        raise ConfigError(f"{path}: MovingAI header needs integer 'height' and 'width'") from exc
-    rows = lines[k + 1 : k + 1 + height]
-    if len(rows) != height or any(len(r) < width for r in rows):
-        raise ConfigError(f"{path}: MovingAI map body is not {height} rows of {width} cells")
-    return np.array([[ch in MOVINGAI_BLOCKED for ch in r[:width]] for r in rows], dtype=np.bool_)
-
-
 def packaged_movingai_path(name: str) -> Path:
     """Path of a map shipped in ``coaa_offboard/data/movingai``, e.g. ``maze-32-32-2.map``."""
-    return Path(str(resources.files("coaa_offboard") / "data" / "movingai" / name))
+    return packaged_map_dir() / name
 
 
 def movingai_cell_center(x: int, y: int, cell_m: float) -> PointNE:
@@ -582,14 +555,23 @@ def movingai_cell_center(x: int, y: int, cell_m: float) -> PointNE:
 
 
 def _default_start_goal(spec: GridSpec, blocked: NDArray[np.bool_]) -> tuple[PointNE, PointNE]:
-    """Two far-apart points of the largest region a 0.5 m vehicle can roam."""
+    """Two far-apart points of the largest region a 0.5 m vehicle can roam.
+
+    Preferably at least 1 m from any obstacle and from the edge of the map.
+    """
     probe = World("probe", spec, blocked, (0.0, 0.0), (0.0, 0.0))
     labels, n_labels = ndimage.label(probe.free_space_mask(VEHICLE_RADIUS_M))
     if n_labels == 0:
         raise ConfigError("map has no free space for a 0.5 m vehicle")
     sizes = np.bincount(labels.ravel())
     sizes[0] = 0
-    ii, jj = np.nonzero(labels == int(np.argmax(sizes)))
+    region = labels == int(np.argmax(sizes))
+    res = spec.resolution_m
+    edge = max(1, math.ceil(1.0 / res))
+    roomy = region & (probe.free_distance_cells * res >= 1.0 + res)
+    roomy[:edge] = roomy[-edge:] = False
+    roomy[:, :edge] = roomy[:, -edge:] = False
+    ii, jj = np.nonzero(roomy if roomy.any() else region)
     k0 = int(np.argmin(ii + jj))
     k1 = int(np.argmax((ii - ii[k0]) ** 2 + (jj - jj[k0]) ** 2))
     n0, e0 = spec.cell_to_world(ii[k0], jj[k0])
@@ -603,7 +585,8 @@ def from_movingai(
     """A world from a MovingAI ``.map``: one map cell is ``cell_m`` metres.
 
     MovingAI ``(x, y)`` becomes cell ``(i = y, j = x)``: x east, y north, origin (0, 0), see
-    :func:`movingai_cell_center`. ``@ O T W`` are obstacles; ``. G S`` are free. The ground
+    :func:`movingai_cell_center`. ``. G S`` are free, anything else (``@ O T W``) blocked
+    (parsing by :mod:`coaa_offboard.core.movingai`). The ground
     truth is upsampled by an integer factor so its resolution is at most ``max_resolution_m``
     (None keeps one ground-truth cell per map cell): the obstacle squares and the ray casts
     are the same, but clearance and the reachability check get finer. Start and goal are two
@@ -616,7 +599,7 @@ def from_movingai(
     _check(0.05 <= cell_m <= 100.0, "movingai.cell_m", "in [0.05, 100]", cell_m)
     if max_resolution_m is not None:
         _check(max_resolution_m > 0.0, "movingai.max_resolution_m", "> 0", max_resolution_m)
-    cells = _read_movingai(path)
+    cells = load_map(path).blocked
     factor = 1 if max_resolution_m is None else max(1, math.ceil(cell_m / max_resolution_m - 1e-9))
     blocked = np.repeat(np.repeat(cells, factor, axis=0), factor, axis=1)
     spec = GridSpec(0.0, 0.0, cell_m / factor, blocked.shape[0], blocked.shape[1])
