@@ -1,0 +1,970 @@
+"""The mock PX4's commander, navigator and MAVLink module, stepped with time passed in.
+
+:class:`AutopilotCore` is the whole autopilot without sockets: feed it decoded MAVLink
+messages with :meth:`AutopilotCore.receive`, advance it with :meth:`AutopilotCore.step`,
+and collect what PX4 would send with :meth:`AutopilotCore.pop_outgoing`. The behaviour it
+reproduces (message contents, ACK semantics, failsafes, timings) is specified in
+PX4_FACTS.md and checked against a recorded PX4 SITL conversation in tests/mock/.
+The vehicle dynamics are the shared model in ``coaa_offboard.sim.vehicle``.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+from pymavlink.dialects.v20 import common as mavlink
+
+from coaa_offboard.mock.config import MockConfig
+from coaa_offboard.mock.geo import GeoPoint, ned_to_geodetic
+from coaa_offboard.mock.modes import (
+    AutoLimits,
+    HoldTask,
+    LandedState,
+    LandTask,
+    MavState,
+    Px4Mode,
+    RtlTask,
+    TakeoffTask,
+    base_mode,
+)
+from coaa_offboard.mock.params import ParamTable, decode_value
+from coaa_offboard.sim.vehicle import GRAVITY_M_S2, Setpoint, VehicleModel, VehicleParams
+
+_NAN = float("nan")
+
+# MAV_RESULT
+RESULT_ACCEPTED = 0
+RESULT_TEMPORARILY_REJECTED = 1
+RESULT_DENIED = 2
+RESULT_UNSUPPORTED = 3
+RESULT_FAILED = 4
+
+# MAV_SEVERITY
+SEVERITY_CRITICAL = 2
+SEVERITY_WARNING = 4
+SEVERITY_INFO = 6
+
+# SYS_STATUS sensor bits as PX4 SITL (SIH) sends them.
+SENSORS_PRESENT_READY = 0x300402F
+SENSORS_ENABLED_READY = 0x301402F
+SENSORS_HEALTH_READY = 0x1320C83F
+SENSORS_PRESENT_BOOT = 0x300400F
+SENSORS_ENABLED_BOOT = 0x301400F
+SENSORS_HEALTH_BOOT = 0x320883F
+SENSORS_HEALTH_INIT = 0x321C83F
+SENSOR_GPS = 0x20
+SENSOR_LOGGING = 0x1000000
+SENSOR_PREARM_CHECK = 0x10000000
+
+# Commands (MAV_CMD).
+CMD_NAV_RETURN_TO_LAUNCH = 20
+CMD_NAV_LAND = 21
+CMD_NAV_TAKEOFF = 22
+CMD_DO_SET_MODE = 176
+CMD_COMPONENT_ARM_DISARM = 400
+CMD_GET_HOME_POSITION = 410
+CMD_SET_MESSAGE_INTERVAL = 511
+CMD_REQUEST_MESSAGE = 512
+CMD_REQUEST_AUTOPILOT_CAPABILITIES = 520
+ARM_FORCE_MAGIC = 21196
+
+# PX4's AUTOPILOT_VERSION, as recorded, minus MAV_PROTOCOL_CAPABILITY_FTP (0x20): the
+# mock has no MAVLink FTP server and must not invite clients to use one.
+CAPABILITIES = 59647 & ~0x20
+CUSTOM_VERSION = (0, 0, 0, 111, 59, 62, 231, 2)
+
+# Land detector and failsafe timing.
+LAND_DETECT_S = 0.5  # on the ground this long after flying -> "Landing detected"
+TAKEOFF_DETECT_ALT_M = 0.05
+OFFBOARD_LOSS_DETECT_S = 0.04  # PX4: failsafe 1.04 s after the last setpoint (T = 1.0 s)
+
+# SET_POSITION_TARGET_LOCAL_NED type_mask bits (POSITION_TARGET_TYPEMASK).
+_IGNORE_X, _IGNORE_Y, _IGNORE_Z = 1, 2, 4
+_IGNORE_VX, _IGNORE_VY, _IGNORE_VZ = 8, 16, 32
+_IGNORE_ACC = 64 | 128 | 256
+_IGNORE_YAW, _IGNORE_YAW_RATE = 1024, 2048
+FRAME_LOCAL_NED = 1
+FRAME_BODY_NED = 8
+
+_STREAM_IDS: dict[str, int] = {
+    "HEARTBEAT": mavlink.MAVLINK_MSG_ID_HEARTBEAT,
+    "SYS_STATUS": mavlink.MAVLINK_MSG_ID_SYS_STATUS,
+    "EXTENDED_SYS_STATE": mavlink.MAVLINK_MSG_ID_EXTENDED_SYS_STATE,
+    "GLOBAL_POSITION_INT": mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT,
+    "LOCAL_POSITION_NED": mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED,
+    "ATTITUDE": mavlink.MAVLINK_MSG_ID_ATTITUDE,
+    "ATTITUDE_QUATERNION": mavlink.MAVLINK_MSG_ID_ATTITUDE_QUATERNION,
+    "POSITION_TARGET_LOCAL_NED": mavlink.MAVLINK_MSG_ID_POSITION_TARGET_LOCAL_NED,
+    "GPS_RAW_INT": mavlink.MAVLINK_MSG_ID_GPS_RAW_INT,
+    "BATTERY_STATUS": mavlink.MAVLINK_MSG_ID_BATTERY_STATUS,
+    "HOME_POSITION": mavlink.MAVLINK_MSG_ID_HOME_POSITION,
+    "PING": mavlink.MAVLINK_MSG_ID_PING,
+}
+_STREAM_NAMES = {v: k for k, v in _STREAM_IDS.items()}
+
+
+@dataclass(frozen=True)
+class Outgoing:
+    """A message the autopilot sends; ``link`` None means every link."""
+
+    msg: Any
+    link: int | None = None
+
+
+@dataclass(frozen=True)
+class StatusText:
+    """A STATUSTEXT the autopilot sent (whole text, before chunking); ``t_s`` since boot."""
+
+    t_s: float
+    severity: int
+    text: str
+
+
+@dataclass
+class _Stream:
+    interval_s: float  # 0: disabled
+    next_s: float
+
+
+@dataclass
+class _OffboardSetpoint:
+    setpoint: Setpoint
+    type_mask: int
+    t_s: float
+
+
+def _vehicle_params_from(params: ParamTable) -> VehicleParams:
+    return VehicleParams(
+        xy_vel_p_acc=params["MPC_XY_VEL_P_ACC"],
+        xy_vel_i_acc=params["MPC_XY_VEL_I_ACC"],
+        xy_vel_d_acc=params["MPC_XY_VEL_D_ACC"],
+        tilt_max_deg=params["MPC_TILTMAX_AIR"],
+        xy_p=params["MPC_XY_P"],
+        xy_vel_max_m_s=params["MPC_XY_VEL_MAX"],
+        z_p=params["MPC_Z_P"],
+        z_vel_p_acc=params["MPC_Z_VEL_P_ACC"],
+        z_vel_i_acc=params["MPC_Z_VEL_I_ACC"],
+        z_vel_max_up_m_s=params["MPC_Z_VEL_MAX_UP"],
+        z_vel_max_dn_m_s=params["MPC_Z_VEL_MAX_DN"],
+        drag_per_s=params["SIH_KDV"],
+        takeoff_speed_m_s=params["MPC_TKO_SPEED"],
+        land_speed_m_s=params["MPC_LAND_SPEED"],
+        takeoff_ramp_s=params["MPC_TKO_RAMP_T"],
+        hold_acc_m_s2=params["MPC_ACC_HOR"],
+        hold_jerk_m_s3=params["MPC_JERK_AUTO"],
+        yaw_rate_max_deg_s=params["MPC_YAWRAUTO_MAX"],
+    )
+
+
+def _wrap_pi(angle_rad: float) -> float:
+    return math.remainder(angle_rad, 2.0 * math.pi)
+
+
+class AutopilotCore:
+    """A PX4 multirotor as seen over MAVLink, without I/O.
+
+    Parameters
+    ----------
+    config
+        The mock's configuration (link settings are not used here).
+    t0_s
+        Time of boot on the caller's clock [s].
+    """
+
+    def __init__(self, config: MockConfig, t0_s: float = 0.0) -> None:
+        self.config = config
+        self.sysid = config.sysid
+        self.compid = config.compid
+        self.params = ParamTable({"MAV_SYS_ID": config.sysid, **config.params})
+        self._t0 = t0_s
+        self._t = t0_s
+        self._dt = 1.0 / config.physics_rate_hz
+        vp = config.vehicle_params or _vehicle_params_from(self.params)
+        self._model = VehicleModel(
+            vp,
+            initial_position_ned_m=config.initial_position_ned_m,
+            initial_yaw_rad=math.radians(config.initial_yaw_deg),
+            physics_dt_s=self._dt,
+            t0_s=t0_s,
+        )
+        self._state = self._model.state
+        self._outbox: list[Outgoing] = []
+        self.statustexts: list[StatusText] = []
+        self._text_id = 0
+        self._ping_seq = 0
+
+        self.mode = Px4Mode.HOLD
+        self.armed = False
+        self.failsafe_active = False
+        self.in_air = not self._state.on_ground
+        self._task: HoldTask | TakeoffTask | LandTask | RtlTask = HoldTask(self._state)
+        self._offboard: _OffboardSetpoint | None = None
+        self._arm_t: float | None = None
+        self._took_off_since_arm = False
+        self._ground_since: float | None = None
+        self._landed_t: float | None = None
+        self._logging = True
+        self._ready = False
+        self.home: GeoPoint | None = None
+        self._home_ned: tuple[float, float, float] = (0.0, 0.0, 0.0)
+
+        # Faults.
+        self.arming_denied = False
+        self.offboard_rejected = False
+        self.position_lost = False
+        self.battery_remaining = 1.0
+        self._battery_warned = 0  # 0 ok, 1 low, 2 critical, 3 emergency
+
+        # Attitude derived from the acceleration.
+        self._acc_f = np.zeros(3)
+        self._att = (0.0, 0.0, self._state.yaw_rad)
+        self._att_rates = (0.0, 0.0, 0.0)
+
+        self._streams = {
+            name: _Stream(1.0 / rate if rate > 0 else 0.0, t0_s)
+            for name, rate in config.stream_rates_hz.items()
+        }
+
+    # -- ground truth ---------------------------------------------------------------
+
+    @property
+    def t_s(self) -> float:
+        """Time of the last step on the caller's clock [s]."""
+        return self._t
+
+    @property
+    def boot_s(self) -> float:
+        """Seconds since boot."""
+        return self._t - self._t0
+
+    @property
+    def state(self) -> Any:
+        """The true vehicle state (``coaa_offboard.sim.vehicle.VehicleState``)."""
+        return self._state
+
+    @property
+    def ready(self) -> bool:
+        """Pre-arm checks pass (boot finished)."""
+        return self._ready
+
+    @property
+    def landed_state(self) -> LandedState:
+        if not self.in_air:
+            return LandedState.ON_GROUND
+        if self.mode is Px4Mode.TAKEOFF:
+            return LandedState.TAKEOFF
+        if self.mode is Px4Mode.LAND or (isinstance(self._task, RtlTask) and self._task.landing):
+            return LandedState.LANDING
+        return LandedState.IN_AIR
+
+    @property
+    def system_status(self) -> MavState:
+        if self.armed:
+            return MavState.CRITICAL if self.failsafe_active else MavState.ACTIVE
+        return MavState.STANDBY if self._prearm_ok() else MavState.UNINIT
+
+    def offboard_available(self, now_s: float | None = None) -> bool:
+        """A setpoint arrived within ``COM_OF_LOSS_T``."""
+        now = self._t if now_s is None else now_s
+        return (
+            self._offboard is not None and now - self._offboard.t_s <= self.params["COM_OF_LOSS_T"]
+        )
+
+    @property
+    def offboard_setpoint(self) -> Setpoint | None:
+        """The last offboard setpoint received, as the model flies it."""
+        return None if self._offboard is None else self._offboard.setpoint
+
+    # -- outputs --------------------------------------------------------------------
+
+    def pop_outgoing(self) -> list[Outgoing]:
+        """Messages produced since the last call, in order."""
+        out, self._outbox = self._outbox, []
+        return out
+
+    def _send(self, msg: Any, link: int | None = None) -> None:
+        self._outbox.append(Outgoing(msg, link))
+
+    def statustext(self, severity: int, text: str) -> None:
+        """Send a STATUSTEXT as PX4 does: a tab appended, 50-character chunks, one id."""
+        self.statustexts.append(StatusText(self.boot_s, severity, text))
+        raw = (text + "\t").encode("utf-8")
+        text_id = self._text_id
+        self._text_id = (self._text_id + 1) % 65536
+        for seq, start in enumerate(range(0, len(raw), 50)):
+            self._send(
+                mavlink.MAVLink_statustext_message(severity, raw[start : start + 50], text_id, seq)
+            )
+
+    def _ack(self, command: int, result: int, msg: Any, link: int | None) -> None:
+        self._send(
+            mavlink.MAVLink_command_ack_message(
+                command, result, 0, 0, msg.get_srcSystem(), msg.get_srcComponent()
+            ),
+            link,
+        )
+
+    # -- faults ---------------------------------------------------------------------
+
+    def pilot_override(self, mode: Px4Mode = Px4Mode.POSCTL) -> None:
+        """The pilot moves the sticks (RC override): the vehicle leaves the current mode."""
+        if mode not in (Px4Mode.POSCTL, Px4Mode.HOLD):
+            raise ValueError(f"pilot override switches to POSCTL or HOLD, not {mode.name}")
+        self.statustext(SEVERITY_INFO, "Pilot took over using sticks")
+        self.failsafe_active = False
+        self._enter_mode(mode)
+
+    def set_position_lost(self, lost: bool) -> None:
+        """Lose (or regain) the position estimate."""
+        if lost == self.position_lost:
+            return
+        self.position_lost = lost
+        if lost and self.armed and self.in_air and self.mode is not Px4Mode.LAND:
+            self.statustext(SEVERITY_CRITICAL, "Failsafe activated")
+            self.failsafe_active = True
+            self._enter_mode(Px4Mode.LAND)
+
+    def set_battery_remaining(self, fraction: float) -> None:
+        """Set the battery's state of charge (0-1), warning and landing like PX4."""
+        if not 0.0 <= fraction <= 1.0:
+            raise ValueError(f"battery fraction must be in [0, 1], got {fraction}")
+        self.battery_remaining = fraction
+        level = 0
+        if fraction <= self.params["BAT_EMERGEN_THR"]:
+            level = 3
+        elif fraction <= self.params["BAT_CRIT_THR"]:
+            level = 2
+        elif fraction <= self.params["BAT_LOW_THR"]:
+            level = 1
+        if level > self._battery_warned:
+            if level == 1:
+                self.statustext(SEVERITY_WARNING, "Low battery level! Return advised")
+            elif level == 2:
+                self.statustext(SEVERITY_CRITICAL, "Critical battery level! Land now")
+            else:
+                self.statustext(SEVERITY_CRITICAL, "Dangerous battery level! Landing immediately")
+                if self.armed and self.in_air:
+                    self.failsafe_active = True
+                    self._enter_mode(Px4Mode.LAND)
+        self._battery_warned = level
+
+    # -- stepping -------------------------------------------------------------------
+
+    def step(self, now_s: float) -> None:
+        """Advance physics and logic to ``now_s`` and emit the streams that are due."""
+        while self._t < now_s - 1e-9:
+            dt = min(self._dt, now_s - self._t)
+            self._update_logic()
+            sp = self._current_setpoint()
+            self._state = self._model.step(sp, dt)
+            self._t += dt
+            self._update_attitude(dt)
+        self._t = max(self._t, now_s)
+        self._update_logic()
+        self._emit_streams()
+
+    def _limits(self) -> AutoLimits:
+        p = self.params
+        return AutoLimits(
+            takeoff_alt_m=p["MIS_TAKEOFF_ALT"],
+            takeoff_speed_m_s=p["MPC_TKO_SPEED"],
+            land_speed_m_s=p["MPC_LAND_SPEED"],
+            descent_max_m_s=p["MPC_Z_VEL_MAX_DN"],
+            land_alt1_m=p["MPC_LAND_ALT1"],
+            land_alt2_m=p["MPC_LAND_ALT2"],
+            return_alt_m=p["RTL_RETURN_ALT"],
+            cruise_m_s=p["MPC_XY_CRUISE"],
+            acceptance_radius_m=p["NAV_ACC_RAD"],
+        )
+
+    def _current_setpoint(self) -> Setpoint:
+        if self.mode is Px4Mode.OFFBOARD:
+            if self._offboard is None:
+                return Setpoint.hold()
+            return self._offboard.setpoint
+        return self._task.setpoint(self._state, self._limits())
+
+    def _update_logic(self) -> None:
+        now = self._t
+        if not self._ready and self.boot_s >= self.config.ready_after_s:
+            self._ready = True
+            self._set_home()
+            self._send(self._gps_global_origin())
+        self._land_detector(now)
+        if not self.armed:
+            return
+        # Offboard loss (COM_OF_LOSS_T, then NAV_RCL_ACT = 2: return).
+        if self.mode is Px4Mode.OFFBOARD and self._offboard is not None:
+            age = now - self._offboard.t_s
+            if age > self.params["COM_OF_LOSS_T"] + OFFBOARD_LOSS_DETECT_S:
+                self.statustext(SEVERITY_CRITICAL, "Failsafe activated")
+                self.failsafe_active = True
+                self._enter_mode(Px4Mode.LAND if self.position_lost else Px4Mode.RTL)
+        if (
+            isinstance(self._task, TakeoffTask)
+            and self.mode is Px4Mode.TAKEOFF
+            and self._task.done(self._state, self._limits())
+        ):
+            self._enter_mode(Px4Mode.HOLD, hold_ned_m=self._task.target_ned_m)
+        # Auto-disarm.
+        if (
+            not self._took_off_since_arm
+            and self._arm_t is not None
+            and now - self._arm_t > self.params["COM_DISARM_PRFLT"] > 0.0
+        ):
+            self._disarm("Disarmed by auto preflight disarming")
+        elif (
+            self._took_off_since_arm
+            and self._landed_t is not None
+            and not self.in_air
+            and now - self._landed_t > self.params["COM_DISARM_LAND"] > 0.0
+        ):
+            self._disarm("Disarmed by landing")
+
+    def _land_detector(self, now: float) -> None:
+        s = self._state
+        if not self.in_air:
+            if (
+                self.armed
+                and not s.on_ground
+                and -float(s.position_ned_m[2]) > TAKEOFF_DETECT_ALT_M
+            ):
+                self.in_air = True
+                self._ground_since = None
+                self._landed_t = None
+                if self.armed:
+                    self._took_off_since_arm = True
+                self.statustext(SEVERITY_INFO, "Takeoff detected")
+            return
+        if s.on_ground:
+            if self._ground_since is None:
+                self._ground_since = now
+            elif now - self._ground_since >= LAND_DETECT_S:
+                self.in_air = False
+                self._landed_t = now
+                self.statustext(SEVERITY_INFO, "Landing detected")
+        else:
+            self._ground_since = None
+
+    def _update_attitude(self, dt: float) -> None:
+        """Roll and pitch of the thrust vector that produces the acceleration."""
+        s = self._state
+        alpha = 1.0 - math.exp(-dt / 0.05)
+        self._acc_f += alpha * (s.acceleration_ned_m_s2 - self._acc_f)
+        a_n, a_e, a_d = (float(x) for x in self._acc_f)
+        yaw = s.yaw_rad
+        up = max(GRAVITY_M_S2 - a_d, 0.1) if self.armed and not s.on_ground else GRAVITY_M_S2
+        if not self.armed or s.on_ground:
+            a_n = a_e = 0.0
+        fwd = math.cos(yaw) * a_n + math.sin(yaw) * a_e
+        right = -math.sin(yaw) * a_n + math.cos(yaw) * a_e
+        pitch = math.atan2(-fwd, up)
+        roll = math.atan2(right, math.hypot(fwd, up))
+        old = self._att
+        self._att = (roll, pitch, yaw)
+        if dt > 0:
+            self._att_rates = (
+                (roll - old[0]) / dt,
+                (pitch - old[1]) / dt,
+                _wrap_pi(yaw - old[2]) / dt,
+            )
+
+    # -- mode and arming transitions ------------------------------------------------
+
+    def _enter_mode(
+        self, mode: Px4Mode, hold_ned_m: tuple[float, float, float] | None = None
+    ) -> None:
+        self.mode = mode
+        s = self._state
+        if mode is Px4Mode.TAKEOFF:
+            self._task = TakeoffTask(s, self._limits())
+        elif mode is Px4Mode.LAND:
+            self._task = LandTask(s)
+        elif mode is Px4Mode.RTL:
+            self._task = RtlTask(s, self._limits(), self._home_ned)
+            return_alt_amsl = self.config.home.alt_m - self._task.return_down_m
+            above = return_alt_amsl - self._home_alt_m()
+            self.statustext(
+                SEVERITY_INFO,
+                f"RTL: start return at {round(return_alt_amsl)} m "
+                f"({round(above)} m above destination)",
+            )
+        else:
+            self._task = HoldTask(s, hold_ned_m)
+
+    def _home_alt_m(self) -> float:
+        return self.home.alt_m if self.home is not None else self.config.home.alt_m
+
+    def _prearm_ok(self) -> bool:
+        if not self._ready or self.position_lost:
+            return False
+        return not (self.mode is Px4Mode.OFFBOARD and not self.offboard_available())
+
+    def _arm(self, msg: Any, link: int | None, force: bool) -> None:
+        if self.armed:
+            self._ack(CMD_COMPONENT_ARM_DISARM, RESULT_ACCEPTED, msg, link)
+            return
+        if not force and (self.arming_denied or not self._prearm_ok()):
+            self._ack(CMD_COMPONENT_ARM_DISARM, RESULT_TEMPORARILY_REJECTED, msg, link)
+            self.statustext(
+                SEVERITY_CRITICAL, "Arming denied: Resolve system health failures first"
+            )
+            return
+        self.armed = True
+        self._model.set_armed(True)
+        self._arm_t = self._t
+        self._took_off_since_arm = False
+        self._landed_t = None
+        self.failsafe_active = False
+        self._set_home()
+        self._ack(CMD_COMPONENT_ARM_DISARM, RESULT_ACCEPTED, msg, link)
+        self.statustext(SEVERITY_INFO, "Armed by external command")
+        if self.mode is not Px4Mode.OFFBOARD:
+            self._enter_mode(self.mode)
+
+    def _disarm(self, reason: str) -> None:
+        self.armed = False
+        self._model.set_armed(False)
+        self._arm_t = None
+        self.failsafe_active = False
+        self._logging = False  # PX4 stops logging at disarm (SYS_STATUS bit 0x1000000)
+        self.statustext(SEVERITY_INFO, reason)
+        if self.mode in (Px4Mode.LAND, Px4Mode.RTL, Px4Mode.TAKEOFF):
+            self._enter_mode(Px4Mode.HOLD)
+
+    def _set_home(self) -> None:
+        p = self._state.position_ned_m
+        self._home_ned = (float(p[0]), float(p[1]), float(p[2]))
+        self.home = ned_to_geodetic(self.config.home, *self._home_ned)
+        self._send(self._home_position())
+
+    # -- receiving ------------------------------------------------------------------
+
+    def receive(self, msg: Any, now_s: float, link: int | None = None) -> None:
+        """Handle one decoded MAVLink message that arrived at ``now_s`` on ``link``."""
+        name = msg.get_type()
+        if name == "COMMAND_LONG":
+            if self._for_me(msg):
+                params = [
+                    msg.param1,
+                    msg.param2,
+                    msg.param3,
+                    msg.param4,
+                    msg.param5,
+                    msg.param6,
+                    msg.param7,
+                ]
+                self._command(msg, msg.command, params, link)
+        elif name == "COMMAND_INT":
+            if self._for_me(msg):
+                params = [msg.param1, msg.param2, msg.param3, msg.param4, msg.x, msg.y, msg.z]
+                self._command(msg, msg.command, params, link)
+        elif name == "SET_POSITION_TARGET_LOCAL_NED":
+            if msg.target_system == self.sysid:
+                self._offboard_setpoint(msg, now_s)
+        elif name == "PING":
+            if msg.target_system == 0 and msg.target_component == 0:
+                self._send(
+                    mavlink.MAVLink_ping_message(
+                        msg.time_usec, msg.seq, msg.get_srcSystem(), msg.get_srcComponent()
+                    ),
+                    link,
+                )
+        elif name == "TIMESYNC":
+            if msg.tc1 == 0:
+                self._send(mavlink.MAVLink_timesync_message(int(self.boot_s * 1e9), msg.ts1), link)
+        elif name == "PARAM_REQUEST_READ":
+            if self._for_me(msg):
+                pname = (
+                    msg.param_id if msg.param_index < 0 else self.params.name_at(msg.param_index)
+                )
+                if pname is not None and pname in self.params:
+                    self._send(self._param_value(pname), link)
+        elif name == "PARAM_REQUEST_LIST":
+            if self._for_me(msg):
+                for pname in self.params:
+                    self._send(self._param_value(pname), link)
+        elif name == "PARAM_SET" and self._for_me(msg) and msg.param_id in self.params:
+            pname = msg.param_id
+            wire_type = msg.param_type if msg.param_type else self.params.param_type(pname)
+            value = decode_value(msg.param_value, wire_type)
+            if math.isfinite(value):
+                self.params.set(pname, value)
+            self._send(self._param_value(pname), None)
+
+    def _for_me(self, msg: Any) -> bool:
+        return msg.target_system in (0, self.sysid) and msg.target_component in (0, self.compid)
+
+    def _command(self, msg: Any, command: int, p: list[float], link: int | None) -> None:
+        if command == CMD_COMPONENT_ARM_DISARM:
+            force = round(p[1]) == ARM_FORCE_MAGIC if math.isfinite(p[1]) else False
+            if p[0] == 1.0:
+                self._arm(msg, link, force)
+            elif self.in_air and not force:
+                self._ack(command, RESULT_TEMPORARILY_REJECTED, msg, link)
+                self.statustext(SEVERITY_CRITICAL, "Disarming denied: not landed")
+            else:
+                self._ack(command, RESULT_ACCEPTED, msg, link)
+                if self.armed:
+                    self._disarm("Disarmed by external command")
+        elif command == CMD_NAV_TAKEOFF:
+            if self.position_lost:
+                self._ack(command, RESULT_TEMPORARILY_REJECTED, msg, link)
+                return
+            if math.isfinite(p[6]):
+                alt_m = p[6] - self._home_alt_m()
+                self.params.set("MIS_TAKEOFF_ALT", alt_m)
+                text = f"Takeoff to {alt_m:.1f} m above home"
+            else:
+                text = f"Using default takeoff altitude: {self.params['MIS_TAKEOFF_ALT']:.1f} m"
+            self._ack(command, RESULT_ACCEPTED, msg, link)
+            self.statustext(SEVERITY_INFO, text)
+            self.failsafe_active = False
+            self._enter_mode(Px4Mode.TAKEOFF)
+        elif command == CMD_NAV_LAND:
+            self._ack(command, RESULT_ACCEPTED, msg, link)
+            self.statustext(SEVERITY_INFO, "Landing at current position")
+            self.failsafe_active = False
+            self._enter_mode(Px4Mode.LAND)
+        elif command == CMD_NAV_RETURN_TO_LAUNCH:
+            if self.position_lost:
+                self._ack(command, RESULT_TEMPORARILY_REJECTED, msg, link)
+                return
+            self._ack(command, RESULT_ACCEPTED, msg, link)
+            self.failsafe_active = False
+            self._enter_mode(Px4Mode.RTL)
+        elif command == CMD_DO_SET_MODE:
+            # Current PX4: the MAVLink module acknowledges at once, the commander answers
+            # after it tried the transition.
+            self._ack(command, RESULT_ACCEPTED, msg, link)
+            self._ack(command, self._set_mode(p), msg, link)
+        elif command == CMD_SET_MESSAGE_INTERVAL:
+            self._ack(command, self._set_interval(p), msg, link)
+        elif command == CMD_REQUEST_MESSAGE:
+            self._request_message(msg, p, link)
+        elif command == CMD_REQUEST_AUTOPILOT_CAPABILITIES:
+            self._send(self._autopilot_version(), link)
+            self._ack(command, RESULT_ACCEPTED, msg, link)
+        elif command == CMD_GET_HOME_POSITION:
+            self._ack(command, RESULT_ACCEPTED, msg, link)
+            if self.home is not None:
+                self._send(self._home_position(), link)
+        else:
+            self._ack(command, RESULT_UNSUPPORTED, msg, link)
+
+    def _set_mode(self, p: list[float]) -> int:
+        if not (math.isfinite(p[1]) and math.isfinite(p[2])) or not (int(p[0]) & 1):
+            return RESULT_DENIED
+        mode = Px4Mode.from_main_sub(int(p[1]), int(p[2]))
+        if mode is None or mode in (Px4Mode.READY, Px4Mode.MISSION):
+            return RESULT_DENIED
+        if mode is Px4Mode.OFFBOARD:
+            unavailable = self.position_lost or self.offboard_rejected
+            if self.armed and not self.offboard_available():
+                unavailable = True
+            if unavailable:
+                self.statustext(
+                    SEVERITY_CRITICAL, "Switching to Offboard is currently not available"
+                )
+                return RESULT_TEMPORARILY_REJECTED
+            self.failsafe_active = False
+            self.mode = Px4Mode.OFFBOARD
+            return RESULT_ACCEPTED
+        if self.position_lost and mode is not Px4Mode.LAND:
+            name = mode.name.capitalize()
+            self.statustext(SEVERITY_CRITICAL, f"Switching to {name} is currently not available")
+            return RESULT_TEMPORARILY_REJECTED
+        self.failsafe_active = False
+        if mode is not self.mode or mode is not Px4Mode.HOLD:
+            self._enter_mode(mode)
+        return RESULT_ACCEPTED
+
+    def _set_interval(self, p: list[float]) -> int:
+        name = _STREAM_NAMES.get(int(p[0])) if math.isfinite(p[0]) else None
+        if name is None or not math.isfinite(p[1]):
+            return RESULT_FAILED
+        stream = self._streams[name]
+        if p[1] < 0:
+            stream.interval_s = 0.0
+        elif p[1] == 0:
+            rate = self.config.stream_rates_hz[name]
+            stream.interval_s = 1.0 / rate if rate > 0 else 0.0
+        else:
+            stream.interval_s = p[1] * 1e-6
+        stream.next_s = self._t
+        return RESULT_ACCEPTED
+
+    def _request_message(self, msg: Any, p: list[float], link: int | None) -> None:
+        msg_id = int(p[0]) if math.isfinite(p[0]) else -1
+        if msg_id == mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION:
+            self._send(self._autopilot_version(), link)
+            self._ack(CMD_REQUEST_MESSAGE, RESULT_ACCEPTED, msg, link)
+        elif msg_id == mavlink.MAVLINK_MSG_ID_GPS_GLOBAL_ORIGIN:
+            self._ack(CMD_REQUEST_MESSAGE, RESULT_ACCEPTED, msg, link)
+            if self._ready:
+                self._send(self._gps_global_origin(), link)
+        elif msg_id in _STREAM_NAMES:
+            self._ack(CMD_REQUEST_MESSAGE, RESULT_ACCEPTED, msg, link)
+            built = self._build(_STREAM_NAMES[msg_id])
+            if built is not None:
+                self._send(built, link)
+        else:
+            self._ack(CMD_REQUEST_MESSAGE, RESULT_FAILED, msg, link)
+
+    def _offboard_setpoint(self, msg: Any, now_s: float) -> None:
+        frame = msg.coordinate_frame
+        if frame not in (FRAME_LOCAL_NED, FRAME_BODY_NED):
+            return  # PX4 ignores frames it does not support
+        mask = msg.type_mask
+
+        def pick(bit: int, value: float) -> float:
+            return _NAN if mask & bit else float(value)
+
+        pos = [pick(_IGNORE_X, msg.x), pick(_IGNORE_Y, msg.y), pick(_IGNORE_Z, msg.z)]
+        vel = [pick(_IGNORE_VX, msg.vx), pick(_IGNORE_VY, msg.vy), pick(_IGNORE_VZ, msg.vz)]
+        yaw = _NAN if mask & _IGNORE_YAW else float(msg.yaw)
+        if frame == FRAME_BODY_NED:
+            s = self._state
+            c, sn = math.cos(s.yaw_rad), math.sin(s.yaw_rad)
+            vel = [c * vel[0] - sn * vel[1], sn * vel[0] + c * vel[1], vel[2]]
+            p = s.position_ned_m
+            pos = [
+                float(p[0]) + c * pos[0] - sn * pos[1],
+                float(p[1]) + sn * pos[0] + c * pos[1],
+                float(p[2]) + pos[2],
+            ]
+        sp = Setpoint(
+            position_ned_m=(pos[0], pos[1], pos[2]),
+            velocity_ned_m_s=(vel[0], vel[1], vel[2]),
+            yaw_rad=yaw if math.isfinite(yaw) else None,
+        )
+        self._offboard = _OffboardSetpoint(sp, mask, now_s)
+
+    # -- streams --------------------------------------------------------------------
+
+    def _emit_streams(self) -> None:
+        now = self._t
+        for name, stream in self._streams.items():
+            if stream.interval_s <= 0.0 or now + 1e-9 < stream.next_s:
+                continue
+            stream.next_s += stream.interval_s
+            if stream.next_s < now:
+                stream.next_s = now + stream.interval_s
+            built = self._build(name)
+            if built is not None:
+                self._send(built)
+
+    def _build(self, name: str) -> Any:
+        builder = getattr(self, "_msg_" + name.lower())
+        return builder()
+
+    def _time_boot_ms(self) -> int:
+        return int(self.boot_s * 1000.0) & 0xFFFFFFFF
+
+    def _msg_heartbeat(self) -> Any:
+        return mavlink.MAVLink_heartbeat_message(
+            2,
+            12,
+            base_mode(self.mode, self.armed),
+            self.mode.custom_mode,
+            int(self.system_status),
+            3,
+        )
+
+    def _msg_sys_status(self) -> Any:
+        boot_frac = self.boot_s / self.config.ready_after_s if self.config.ready_after_s > 0 else 1
+        if self._ready:
+            present, enabled, health = (
+                SENSORS_PRESENT_READY,
+                SENSORS_ENABLED_READY,
+                SENSORS_HEALTH_READY & ~SENSOR_PREARM_CHECK,
+            )
+            if not self._logging:
+                present &= ~SENSOR_LOGGING
+                enabled &= ~SENSOR_LOGGING
+            if self.armed or self._prearm_ok():
+                health |= SENSOR_PREARM_CHECK
+            if self.position_lost:
+                health &= ~SENSOR_GPS
+        elif boot_frac >= 0.45:
+            present, enabled, health = (
+                SENSORS_PRESENT_BOOT,
+                SENSORS_ENABLED_BOOT,
+                SENSORS_HEALTH_BOOT,
+            )
+        else:
+            present, enabled, health = 0, 0, SENSORS_HEALTH_INIT
+        millivolts, remaining = self._battery()
+        return mavlink.MAVLink_sys_status_message(
+            present, enabled, health, 111, millivolts, -100, remaining, 0, 0, 0, 0, 0, 0, 0, 0, 1
+        )
+
+    def _battery(self) -> tuple[int, int]:
+        cells = max(int(self.params["BAT1_N_CELLS"]), 1)
+        volts = cells * (3.5 + 0.55 * self.battery_remaining)
+        return int(volts * 1000), round(100 * self.battery_remaining)
+
+    def _msg_battery_status(self) -> Any:
+        millivolts, remaining = self._battery()
+        charge_state = 1 + self._battery_warned  # MAV_BATTERY_CHARGE_STATE OK..EMERGENCY
+        return mavlink.MAVLink_battery_status_message(
+            0, 1, 3, 32767, [millivolts] + [65535] * 9, -1, -1, -1, remaining, 0, charge_state
+        )
+
+    def _msg_extended_sys_state(self) -> Any:
+        return mavlink.MAVLink_extended_sys_state_message(0, int(self.landed_state))
+
+    def _msg_global_position_int(self) -> Any:
+        if self.position_lost or not self._ready:
+            return None
+        s = self._state
+        p, v = s.position_ned_m, s.velocity_ned_m_s
+        geo = ned_to_geodetic(self.config.home, float(p[0]), float(p[1]), float(p[2]))
+        hdg = round(math.degrees(s.yaw_rad) % 360.0 * 100.0) % 36000
+        return mavlink.MAVLink_global_position_int_message(
+            self._time_boot_ms(),
+            round(geo.lat_deg * 1e7),
+            round(geo.lon_deg * 1e7),
+            round(geo.alt_m * 1000.0),
+            round((geo.alt_m - self._home_alt_m()) * 1000.0),
+            _clip_i16(v[0] * 100.0),
+            _clip_i16(v[1] * 100.0),
+            _clip_i16(v[2] * 100.0),
+            hdg,
+        )
+
+    def _msg_local_position_ned(self) -> Any:
+        if self.position_lost or not self._ready:
+            return None
+        s = self._state
+        p, v = s.position_ned_m, s.velocity_ned_m_s
+        return mavlink.MAVLink_local_position_ned_message(
+            self._time_boot_ms(),
+            float(p[0]),
+            float(p[1]),
+            float(p[2]),
+            float(v[0]),
+            float(v[1]),
+            float(v[2]),
+        )
+
+    def _msg_attitude(self) -> Any:
+        r, p, y = self._att
+        rr, pr, yr = self._att_rates
+        return mavlink.MAVLink_attitude_message(self._time_boot_ms(), r, p, y, rr, pr, yr)
+
+    def _msg_attitude_quaternion(self) -> Any:
+        r, p, y = self._att
+        cr, sr = math.cos(r / 2), math.sin(r / 2)
+        cp, sp = math.cos(p / 2), math.sin(p / 2)
+        cy, sy = math.cos(y / 2), math.sin(y / 2)
+        q = (
+            cr * cp * cy + sr * sp * sy,
+            sr * cp * cy - cr * sp * sy,
+            cr * sp * cy + sr * cp * sy,
+            cr * cp * sy - sr * sp * cy,
+        )
+        rr, pr, yr = self._att_rates
+        return mavlink.MAVLink_attitude_quaternion_message(self._time_boot_ms(), *q, rr, pr, yr)
+
+    def _msg_position_target_local_ned(self) -> Any:
+        if not self.armed:
+            return None
+        sp = self._current_setpoint()
+        if sp.brake:
+            pos, vel = (_NAN, _NAN, _NAN), (0.0, 0.0, 0.0)
+        else:
+            pos = sp.position_ned_m or (_NAN, _NAN, _NAN)
+            vel = sp.velocity_ned_m_s or (_NAN, _NAN, _NAN)
+        yaw = sp.yaw_rad if sp.yaw_rad is not None else _NAN
+        mask = _IGNORE_ACC | _IGNORE_YAW_RATE
+        for bit, value in zip(
+            (_IGNORE_X, _IGNORE_Y, _IGNORE_Z, _IGNORE_VX, _IGNORE_VY, _IGNORE_VZ, _IGNORE_YAW),
+            (*pos, *vel, yaw),
+            strict=True,
+        ):
+            if not math.isfinite(value):
+                mask |= bit
+        return mavlink.MAVLink_position_target_local_ned_message(
+            self._time_boot_ms(), FRAME_LOCAL_NED, mask, *pos, *vel, _NAN, _NAN, _NAN, yaw, _NAN
+        )
+
+    def _msg_gps_raw_int(self) -> Any:
+        if not self._ready:
+            return None
+        s = self._state
+        p, v = s.position_ned_m, s.velocity_ned_m_s
+        geo = ned_to_geodetic(self.config.home, float(p[0]), float(p[1]), float(p[2]))
+        fix = 0 if self.position_lost else 3
+        speed = math.hypot(float(v[0]), float(v[1]))
+        cog = round(math.degrees(math.atan2(float(v[1]), float(v[0]))) % 360.0 * 100) % 36000
+        return mavlink.MAVLink_gps_raw_int_message(
+            int(self.boot_s * 1e6),
+            fix,
+            round(geo.lat_deg * 1e7),
+            round(geo.lon_deg * 1e7),
+            round(geo.alt_m * 1000.0),
+            80,
+            120,
+            round(speed * 100),
+            cog,
+            0 if self.position_lost else 12,
+        )
+
+    def _msg_home_position(self) -> Any:
+        if self.home is None:
+            return None
+        return self._home_position()
+
+    def _home_position(self) -> Any:
+        assert self.home is not None
+        n, e, d = self._home_ned
+        return mavlink.MAVLink_home_position_message(
+            round(self.home.lat_deg * 1e7),
+            round(self.home.lon_deg * 1e7),
+            round(self.home.alt_m * 1000.0),
+            n,
+            e,
+            d,
+            [1.0, 0.0, 0.0, 0.0],
+            0.0,
+            0.0,
+            0.0,
+            int(self.boot_s * 1e6),
+        )
+
+    def _msg_ping(self) -> Any:
+        seq = self._ping_seq
+        self._ping_seq = (self._ping_seq + 1) & 0xFFFFFFFF
+        return mavlink.MAVLink_ping_message(int(self.boot_s * 1e6), seq, 0, 0)
+
+    def _gps_global_origin(self) -> Any:
+        h = self.config.home
+        return mavlink.MAVLink_gps_global_origin_message(
+            round(h.lat_deg * 1e7),
+            round(h.lon_deg * 1e7),
+            round(h.alt_m * 1000.0),
+            int(self.boot_s * 1e6),
+        )
+
+    def _autopilot_version(self) -> Any:
+        uid = (0x4D4F434B << 32) | self.sysid  # "MOCK" + sysid: distinct per vehicle
+        return mavlink.MAVLink_autopilot_version_message(
+            CAPABILITIES, 255, 255, 101854463, 1, CUSTOM_VERSION, CUSTOM_VERSION, [0] * 8, 0, 0, uid
+        )
+
+    def _param_value(self, name: str) -> Any:
+        return mavlink.MAVLink_param_value_message(
+            name.encode("ascii"),
+            self.params.wire_value(name),
+            self.params.param_type(name),
+            len(self.params),
+            self.params.index(name),
+        )
+
+
+def _clip_i16(value: float) -> int:
+    return max(-32768, min(32767, round(value)))
