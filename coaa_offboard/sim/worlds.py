@@ -415,7 +415,7 @@ def random_map(
 
     The goal is reachable from the start for a vehicle of radius 0.5 m: a layout that fails a
     flood fill is redrawn (same generator, so still a function of ``seed``); after 20 failures
-    a straight 2 m wide corridor is carved.
+    a straight 3 m wide corridor is carved.
     """
     _check(kind in RANDOM_KINDS, "random.kind", f"one of {RANDOM_KINDS}", kind)
     _check(20.0 <= size_m <= 300.0, "random.size_m", "in [20, 300]", size_m)
