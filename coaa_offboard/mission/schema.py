@@ -34,6 +34,7 @@ from pydantic import (
 )
 from pydantic_core import PydanticCustomError
 
+from coaa_offboard.core import params as core_params
 from coaa_offboard.errors import MissionError
 from coaa_offboard.mission.geo import (
     geodetic_to_ned,
@@ -52,6 +53,9 @@ PX4_SITL_HOME = (47.397742, 8.545594, 488.0)
 
 WORLD_TYPES = ("palm_estate", "factory_floor", "random", "movingai", "map_server")
 RANDOM_WORLD_KINDS = ("scattered", "blocks", "forest", "maze")
+
+_CORE = core_params.PlannerParams()
+"""Defaults of the core planner; the file format uses the same ones."""
 
 _CONFIG = ConfigDict(frozen=True, extra="forbid", allow_inf_nan=False, strict=True)
 
@@ -185,51 +189,52 @@ class PlannerParams(BaseModel):
 
     model_config = _CONFIG
     r_obs_m: float = Field(
-        default=10.0,
+        default=_CORE.r_obs_m,
         gt=0.0,
         le=100.0,
         description="Observation radius R_OBS [m]: obstacles within it shape the vector "
         "field (paper Table 1: 10).",
     )
     d_prox_m: float = Field(
-        default=3.0,
+        default=_CORE.d_prox_m,
         gt=0.0,
         description="Proximity allowance D_prox [m] of Eqs. 8 and 10 (paper Table 1: 3).",
     )
     sigmoid_k_per_m: float = Field(
-        default=2.0,
+        default=_CORE.sigmoid_k_per_m,
         gt=0.0,
         description="Steepness k of the speed sigmoid, Eq. 10 [1/m]. Not given in the paper.",
     )
     filter_tau_s: float = Field(
-        default=0.5,
+        default=_CORE.filter_tau_s,
         ge=0.0,
         description="Time constant K of the first-order velocity filter, Eq. 12 [s]; "
         "0 disables it. Not given in the paper.",
     )
     stuck_window_s: float = Field(
-        default=3.0,
+        default=_CORE.stuck_window_s,
         gt=0.0,
         description="Moving-average window t_f of stuck detection, Eqs. 14-16 [s].",
     )
     stuck_speed_m_s: float = Field(
-        default=0.3,
+        default=_CORE.stuck_speed_m_s,
         gt=0.0,
         description="Mean speed below which the drone is stuck (DIS flag) [m/s].",
     )
     danger_weight: float = Field(
-        default=1.0,
+        default=_CORE.danger_weight,
         ge=0.0,
-        description="Weight of the danger cost added to A* steps near obstacles "
-        "(dimensionless, per metre of path); 0 gives plain A*.",
+        description="Danger cost weight w: a step into a cell at distance d from the nearest "
+        "obstacle costs (1 + w * max(0, 1 - d/danger_radius_m)^2) times its length; 0 gives "
+        "plain A*.",
     )
     danger_radius_m: float = Field(
-        default=3.0,
-        ge=0.0,
+        default=_CORE.danger_radius_m,
+        gt=0.0,
         description="Cells closer than this to an obstacle carry the danger cost [m].",
     )
     sam_tolerance_m: float = Field(
-        default=0.5,
+        default=_CORE.sam_tolerance_m,
         gt=0.0,
         description="Split-and-merge tolerance when reducing the A* path to waypoints [m].",
     )
@@ -237,12 +242,12 @@ class PlannerParams(BaseModel):
         default=0.5, gt=0.0, le=5.0, description="Cell size of the learned occupancy grid [m]."
     )
     obstacle_mode: Literal["cells", "distinct"] = Field(
-        default="cells",
+        default=_CORE.obstacle_mode.value,
         description="'cells': the two closest occupied cells are the two obstacles of "
         "Eq. 7; 'distinct': the closest cells of the two closest distinct obstacles.",
     )
     trigger: Literal["paper", "improved"] = Field(
-        default="paper",
+        default=_CORE.trigger.value,
         description="When A* runs: 'paper' on the stuck flag only; 'improved' also when "
         "the vector field leads away from the target (maze-like maps).",
     )
@@ -712,6 +717,26 @@ class Mission(BaseModel):
                 "and none given from the vehicle"
             )
         return ref
+
+    def core_params(self, rate_hz: float = _CORE.rate_hz) -> core_params.PlannerParams:
+        """The core planner's parameters for this mission, at control rate ``rate_hz`` [Hz]."""
+        p = self.planner
+        return core_params.PlannerParams(
+            r_obs_m=p.r_obs_m,
+            d_prox_m=p.d_prox_m,
+            v_max_m_s=self.v_max_m_s,
+            sigmoid_k_per_m=p.sigmoid_k_per_m,
+            filter_tau_s=p.filter_tau_s,
+            stuck_window_s=p.stuck_window_s,
+            stuck_speed_m_s=p.stuck_speed_m_s,
+            rate_hz=rate_hz,
+            danger_weight=p.danger_weight,
+            danger_radius_m=p.danger_radius_m,
+            sam_tolerance_m=p.sam_tolerance_m,
+            acceptance_radius_m=self.acceptance_radius_m,
+            obstacle_mode=core_params.ObstacleMode(p.obstacle_mode),
+            trigger=core_params.Trigger(p.trigger),
+        )
 
     @property
     def sim_home(self) -> GeoPoint:

@@ -1,0 +1,366 @@
+"""Broken mission files: every message names the file, the field and what was expected."""
+
+from __future__ import annotations
+
+import re
+from pathlib import Path
+
+import pytest
+
+from coaa_offboard.errors import ConfigError, MissionError
+from coaa_offboard.mission import load_mission
+
+GOOD = """\
+version: 1
+name: test
+frame: local_ned
+altitude_m: 5.0
+cruise_speed_m_s: 3.0
+v_max_m_s: 5.0
+waypoints:
+  - {north_m: 10.0, east_m: 0.0}
+  - {north_m: 10.0, east_m: 10.0}
+  - {north_m: 20.0, east_m: 10.0}
+"""
+
+
+def write(tmp_path: Path, text: str, name: str = "m.yaml") -> Path:
+    path = tmp_path / name
+    path.write_text(text, encoding="utf-8")
+    return path
+
+
+def error_of(path: Path) -> str:
+    with pytest.raises(MissionError) as info:
+        load_mission(path)
+    assert isinstance(info.value, ConfigError)
+    return str(info.value)
+
+
+def test_good_file_loads(tmp_path: Path) -> None:
+    m = load_mission(write(tmp_path, GOOD))
+    assert [(w.north_m, w.east_m) for w in m.resolved_waypoints()] == [
+        (10.0, 0.0),
+        (10.0, 10.0),
+        (20.0, 10.0),
+    ]
+
+
+@pytest.mark.parametrize(
+    ("old", "new", "line", "field", "expected"),
+    [
+        ("name: test\n", "", None, "name", "required field is missing"),
+        (
+            "altitude_m: 5.0",
+            "altitude_m: high",
+            4,
+            "altitude_m",
+            "expected a valid number, got 'high'",
+        ),
+        (
+            "  - {north_m: 10.0, east_m: 10.0}",
+            "  - {north_m: ten, east_m: 10.0}",
+            9,
+            "waypoints[1].north_m",
+            "expected a valid number, got 'ten'",
+        ),
+        (
+            "  - {north_m: 20.0, east_m: 10.0}",
+            "  - {north_m: 20.0}",
+            10,
+            "waypoints[2].east_m",
+            "required field is missing",
+        ),
+        (
+            "cruise_speed_m_s: 3.0",
+            "cruise_speed_m_s: -1.0",
+            5,
+            "cruise_speed_m_s",
+            "expected greater than 0, got -1.0",
+        ),
+        (
+            "cruise_speed_m_s: 3.0",
+            "cruise_speed_m_s: 6.0",
+            None,
+            "cruise_speed_m_s",
+            "expected at most v_max_m_s (5.0), got 6.0",
+        ),
+        (
+            "v_max_m_s: 5.0",
+            "v_max_m_s: 15.0",
+            6,
+            "v_max_m_s",
+            "expected less than or equal to 12, got 15.0",
+        ),
+        ("version: 1", "version: 2", 1, "version", "expected 1"),
+        ("version: 1\n", "", None, "version", "required field is missing (expected 1"),
+        (
+            "frame: local_ned",
+            "frame: utm",
+            3,
+            "frame",
+            "expected 'local_ned' or 'geodetic', got 'utm'",
+        ),
+        (
+            "v_max_m_s: 5.0",
+            "v_max_m_s: 5.0\ncruise_sped_m_s: 2.0",
+            7,
+            "cruise_sped_m_s",
+            "did you mean 'cruise_speed_m_s'?",
+        ),
+        (
+            "  - {north_m: 10.0, east_m: 0.0}",
+            "  - {north_m: 10.0, east_m: 0.0, hold: 2}",
+            8,
+            "waypoints[0].hold",
+            "unknown field",
+        ),
+        (
+            "  - {north_m: 10.0, east_m: 0.0}",
+            "  - {hold_s: 2}",
+            8,
+            "waypoints[0]",
+            "expected north_m and east_m (frame local_ned) or lat_deg and lon_deg",
+        ),
+        (
+            "  - {north_m: 10.0, east_m: 0.0}",
+            "  - {lat_deg: 47.0, lon_deg: 8.0}",
+            None,
+            "waypoints[0]",
+            "expected north_m and east_m (frame local_ned)",
+        ),
+        (
+            "waypoints:\n  - {north_m: 10.0, east_m: 0.0}\n  - {north_m: 10.0, east_m: 10.0}\n"
+            "  - {north_m: 20.0, east_m: 10.0}\n",
+            "waypoints: []\n",
+            7,
+            "waypoints",
+            "expected at least 1 item(s), got 0",
+        ),
+        (
+            "altitude_m: 5.0",
+            "altitude_m: 5.0\nend_action: loiter",
+            5,
+            "end_action",
+            "expected 'land', 'hold' or 'rtl', got 'loiter'",
+        ),
+        (
+            "altitude_m: 5.0",
+            "altitude_m: 5.0\nplanner: {d_prox_m: 12.0}",
+            5,
+            "planner.d_prox_m",
+            "expected less than r_obs_m (10.0), got 12.0",
+        ),
+        (
+            "altitude_m: 5.0",
+            "altitude_m: 5.0\nplanner: {obstacle_mode: blobs}",
+            5,
+            "planner.obstacle_mode",
+            "expected 'cells' or 'distinct'",
+        ),
+        (
+            "altitude_m: 5.0",
+            "altitude_m: 5.0\nsensor: {staleness_hold_s: 6.0}",
+            5,
+            "sensor.staleness_abort_s",
+            "expected greater than staleness_hold_s (6.0)",
+        ),
+        (
+            "altitude_m: 5.0",
+            "altitude_m: 5.0\nsensor: {zenoh_key: 'coaa/*/scan'}",
+            5,
+            "sensor.zenoh_key",
+            "expected a Zenoh key without wildcards",
+        ),
+        (
+            "altitude_m: 5.0",
+            "altitude_m: 5.0\nfailsafe: {on_signal: panic}",
+            5,
+            "failsafe.on_signal",
+            "expected 'hold', 'land' or 'rtl'",
+        ),
+        (
+            "altitude_m: 5.0",
+            "altitude_m: 5.0\nsim: {world: {type: volcano}}",
+            5,
+            "sim.world.type",
+            "expected one of 'palm_estate', 'factory_floor', 'random', 'movingai', "
+            "'map_server', got 'volcano'",
+        ),
+        (
+            "altitude_m: 5.0",
+            "altitude_m: 5.0\nsim: {world: {seed: 1}}",
+            5,
+            "sim.world.type",
+            "required field is missing",
+        ),
+        (
+            "altitude_m: 5.0",
+            "altitude_m: 5.0\nsim: {world: {type: random, kind: swamp}}",
+            5,
+            "sim.world.kind",
+            "expected 'scattered', 'blocks', 'forest' or 'maze', got 'swamp'",
+        ),
+        (
+            "altitude_m: 5.0",
+            "altitude_m: 5.0\nsim: {world: {type: movingai, map: nope.map}}",
+            5,
+            "sim.world.map",
+            "expected a bundled MovingAI map",
+        ),
+        (
+            "altitude_m: 5.0",
+            "altitude_m: 5.0\nhome: {lat_deg: 1.0, lon_deg: 2.0}",
+            5,
+            "home",
+            "expected no home with frame local_ned",
+        ),
+        ("altitude_m: 5.0", "altitude_m: .inf", 4, "altitude_m", "expected a finite number"),
+        (
+            "altitude_m: 5.0",
+            "altitude_m: true",
+            4,
+            "altitude_m",
+            "expected a valid number, got True",
+        ),
+        (
+            "  - {north_m: 20.0, east_m: 10.0}",
+            "  - {north_m: 20000.0, east_m: 10.0}",
+            None,
+            "waypoints[2]",
+            "expected within 10000 m of the take-off point",
+        ),
+    ],
+)
+def test_error_names_file_field_and_expectation(
+    tmp_path: Path, old: str, new: str, line: int | None, field: str, expected: str
+) -> None:
+    assert old in GOOD
+    path = write(tmp_path, GOOD.replace(old, new, 1))
+    msg = error_of(path)
+    first = msg.splitlines()[0]
+    where = f"{path}:{line}: " if line is not None else f"{path}"
+    assert first.startswith(where), msg
+    assert f" {field}: " in first, msg
+    assert expected in first, msg
+
+
+def test_several_problems_one_line_each(tmp_path: Path) -> None:
+    text = GOOD.replace("altitude_m: 5.0", "altitude_m: -2").replace(
+        "  - {north_m: 10.0, east_m: 10.0}", "  - {north_m: x, east_m: 10.0}"
+    )
+    lines = error_of(write(tmp_path, text)).splitlines()
+    assert lines == [
+        f"{tmp_path / 'm.yaml'}:4: altitude_m: expected greater than 0, got -2",
+        f"{tmp_path / 'm.yaml'}:9: waypoints[1].north_m: expected a valid number, got 'x'",
+    ]
+
+
+def test_yaml_syntax_error_has_line_and_column(tmp_path: Path) -> None:
+    path = write(tmp_path, GOOD.replace("altitude_m: 5.0", "altitude_m: [5.0"))
+    msg = error_of(path)
+    assert re.match(rf"^{re.escape(str(path))}:\d+:\d+: YAML syntax error: ", msg), msg
+
+
+def test_yaml_colon_in_plain_scalar_is_a_syntax_error_on_its_line(tmp_path: Path) -> None:
+    path = write(tmp_path, GOOD.replace("name: test", "name: a: b"))
+    assert error_of(path).startswith(f"{path}:2:8: YAML syntax error:")
+
+
+def test_duplicate_key_is_rejected(tmp_path: Path) -> None:
+    path = write(tmp_path, GOOD + "altitude_m: 7.0\n")
+    msg = error_of(path)
+    assert msg.startswith(f"{path}:11:1: YAML syntax error:"), msg
+    assert "duplicate key 'altitude_m' (first at line 4)" in msg
+
+
+def test_yaml_12_exponent_floats_are_numbers(tmp_path: Path) -> None:
+    m = load_mission(write(tmp_path, GOOD.replace("north_m: 20.0", "north_m: 2e1")))
+    assert m.resolved_waypoints()[-1].north_m == 20.0
+
+
+@pytest.mark.parametrize(
+    ("text", "expected"),
+    [
+        ("", "(top level): expected a mapping of mission fields, got an empty file"),
+        ("- 1\n- 2\n", "(top level): expected a mapping of mission fields, got list"),
+    ],
+)
+def test_not_a_mapping(tmp_path: Path, text: str, expected: str) -> None:
+    path = write(tmp_path, text)
+    msg = error_of(path)
+    assert msg.startswith(str(path)) and expected in msg
+
+
+def test_missing_file_and_wrong_suffix(tmp_path: Path) -> None:
+    assert error_of(tmp_path / "absent.yaml") == (
+        f"{tmp_path / 'absent.yaml'}: cannot read mission file: no such file"
+    )
+    path = write(tmp_path, GOOD, "m.txt")
+    assert "expected a mission file ending in .yaml, .yml or .plan, got '.txt'" in error_of(path)
+
+
+FENCE = """\
+geofence:
+  - {north_m: -5.0, east_m: -5.0}
+  - {north_m: 15.0, east_m: -5.0}
+  - {north_m: 15.0, east_m: 15.0}
+  - {north_m: -5.0, east_m: 15.0}
+"""
+
+
+def test_waypoint_outside_geofence(tmp_path: Path) -> None:
+    path = write(tmp_path, GOOD + FENCE)
+    msg = error_of(path)
+    assert msg == f"{path}:10: waypoints[2]: expected inside the geofence", msg
+
+
+def test_waypoints_inside_geofence_load(tmp_path: Path) -> None:
+    m = load_mission(write(tmp_path, GOOD.replace("north_m: 20.0", "north_m: 15.0") + FENCE))
+    assert m.geofence_ned() == ((-5.0, -5.0), (15.0, -5.0), (15.0, 15.0), (-5.0, 15.0))
+
+
+def test_several_waypoints_outside_geofence_are_all_listed(tmp_path: Path) -> None:
+    text = GOOD.replace("north_m: 10.0, east_m: 10.0", "north_m: 30.0, east_m: 10.0") + FENCE
+    msg = error_of(write(tmp_path, text))
+    assert "waypoints[1]: expected inside the geofence (also outside: waypoints[2])" in msg
+
+
+def test_geofence_must_hold_take_off_point(tmp_path: Path) -> None:
+    fence = (
+        "geofence:\n  - {north_m: 5.0, east_m: -2.0}\n  - {north_m: 25.0, east_m: -2.0}\n"
+        "  - {north_m: 25.0, east_m: 15.0}\n  - {north_m: 5.0, east_m: 15.0}\n"
+    )
+    msg = error_of(write(tmp_path, GOOD + fence))
+    assert ": geofence: expected the take-off point (north 0, east 0) inside the geofence" in msg
+
+
+def test_geofence_needs_three_vertices_and_no_crossing(tmp_path: Path) -> None:
+    two = "geofence:\n  - {north_m: 0.0, east_m: 0.0}\n  - {north_m: 1.0, east_m: 0.0}\n"
+    assert "geofence: expected at least 3 item(s), got 2" in error_of(write(tmp_path, GOOD + two))
+    bow = FENCE.replace(
+        "  - {north_m: 15.0, east_m: 15.0}\n  - {north_m: -5.0, east_m: 15.0}",
+        "  - {north_m: -5.0, east_m: 15.0}\n  - {north_m: 15.0, east_m: 15.0}",
+    )
+    msg = error_of(write(tmp_path, GOOD + bow))
+    assert "geofence: expected a simple polygon, but edges 1-2 and 3-0 cross" in msg
+
+
+def test_geodetic_frame_wants_lat_lon(tmp_path: Path) -> None:
+    msg = error_of(write(tmp_path, GOOD.replace("frame: local_ned", "frame: geodetic")))
+    assert ": waypoints[0]: expected lat_deg and lon_deg (frame geodetic)" in msg
+
+
+def test_latitude_out_of_range(tmp_path: Path) -> None:
+    text = """\
+version: 1
+name: g
+frame: geodetic
+altitude_m: 5
+waypoints:
+  - {lat_deg: 95.0, lon_deg: 8.0}
+"""
+    path = write(tmp_path, text)
+    assert error_of(path) == (
+        f"{path}:6: waypoints[0].lat_deg: expected less than or equal to 90, got 95.0"
+    )
