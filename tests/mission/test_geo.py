@@ -63,11 +63,15 @@ def test_round_trip(lat0: float, lon0: float, north: float, east: float) -> None
 
 @given(lat0=st.floats(-70.0, 70.0), d_lat=st.floats(-0.01, 0.01), d_lon=st.floats(-0.01, 0.01))
 def test_close_to_flat_earth_at_mission_scale(lat0: float, d_lat: float, d_lon: float) -> None:
-    """Within ~1 km the projection matches the equirectangular approximation to a few cm."""
+    """Within ~1 km the equirectangular (flat-earth) approximation differs from the projection
+    by about d^2 * (1 + |tan lat|) / R: ~10 cm at 1 km and 45 deg (docs/missions.md)."""
     n, e = geodetic_to_ned(lat0 + d_lat, 10.0 + d_lon, lat0, 10.0)
     flat_n = math.radians(d_lat) * EARTH_RADIUS_M
     flat_e = math.radians(d_lon) * EARTH_RADIUS_M * math.cos(math.radians(lat0))
-    assert abs(n - flat_n) < 0.1 and abs(e - flat_e) < 0.1
+    d = math.hypot(flat_n, flat_e)
+    tol = 1.5 * d * d * (1.0 + abs(math.tan(math.radians(lat0)))) / EARTH_RADIUS_M + 1e-6
+    assert abs(n - flat_n) < tol and abs(e - flat_e) < tol
+    assert tol < 1.0  # at most ~1.5 km from home, |lat| <= 70
 
 
 def test_longitude_wraps_across_the_antimeridian() -> None:
