@@ -43,6 +43,11 @@ def texts(replies: list[Any]) -> list[str]:
     return [t.rstrip("\t") for t in out]
 
 
+def mode(h: Harness) -> Px4Mode:
+    """The current mode (a call, so that mypy does not narrow it across commands)."""
+    return h.core.mode
+
+
 def airborne(h: Harness) -> None:
     assert acks(h.send(command(400, 1.0))) == [(400, 0)]
     assert acks(h.send(command(22))) == [(22, 0)]
@@ -50,10 +55,11 @@ def airborne(h: Harness) -> None:
     h.run_until(h.now + 1.0)
 
 
-def stream_setpoints(h: Harness, duration_s: float, *velocity: float) -> None:
+def stream_setpoints(h: Harness, duration_s: float, vn: float, ve: float, vd: float) -> None:
+    """Send a velocity setpoint every 50 ms, as MAVSDK's re-send does."""
     end = h.now + duration_s
     while h.now < end:
-        h.send(velocity_setpoint(*velocity))
+        h.send(velocity_setpoint(vn, ve, vd))
         h.run_until(h.now + 0.05)
 
 
@@ -106,7 +112,7 @@ def test_offboard_refused_when_armed_without_setpoints() -> None:
     reply = h.send(command(176, *OFFBOARD))
     assert acks(reply) == [(176, 0), (176, 1)]
     assert texts(reply) == ["Switching to Offboard is currently not available"]
-    assert h.core.mode is Px4Mode.HOLD
+    assert mode(h) is Px4Mode.HOLD
 
 
 def test_offboard_accepted_after_one_setpoint_and_flies_velocity() -> None:
@@ -114,7 +120,7 @@ def test_offboard_accepted_after_one_setpoint_and_flies_velocity() -> None:
     airborne(h)
     h.send(velocity_setpoint(3.0, 0.0, 0.0))
     assert acks(h.send(command(176, *OFFBOARD))) == [(176, 0), (176, 0)]
-    assert h.core.mode is Px4Mode.OFFBOARD
+    assert mode(h) is Px4Mode.OFFBOARD
     stream_setpoints(h, 8.0, 3.0, 0.0, 0.0)
     v = h.core.state.velocity_ned_m_s
     assert v[0] == pytest.approx(3.0, abs=0.4) and abs(v[1]) < 0.05
@@ -142,7 +148,7 @@ def test_disarmed_offboard_accepted_then_arming_refused() -> None:
     h = make()
     assert acks(h.send(command(176, 1.0, 6.0, 0.0))) == [(176, 0), (176, 0)]
     h.run_until(h.now + 1.1)
-    assert h.core.mode is Px4Mode.OFFBOARD and h.core.system_status == 0
+    assert mode(h) is Px4Mode.OFFBOARD and h.core.system_status == 0
     hb = h.of_type("HEARTBEAT")[-1][1]
     assert (hb.base_mode, hb.custom_mode) == (0x11, 393216)
     reply = h.send(command(400, 1.0))
@@ -173,7 +179,7 @@ def test_offboard_loss_failsafe_returns_home_and_lands() -> None:
     assert np.hypot(*h.core.state.position_ned_m[:2]) < 2.5
     assert h.run_until_true(lambda c: not c.armed, 60.0)
     assert np.hypot(*h.core.state.position_ned_m[:2]) < 2.5
-    assert h.core.mode is Px4Mode.HOLD and h.core.system_status == 3
+    assert mode(h) is Px4Mode.HOLD and h.core.system_status == 3
 
 
 def test_offboard_stop_after_failsafe_switches_rtl_to_hold() -> None:
@@ -182,9 +188,9 @@ def test_offboard_stop_after_failsafe_switches_rtl_to_hold() -> None:
     h.send(velocity_setpoint(0.0, 0.0, 0.0))
     h.send(command(176, *OFFBOARD))
     h.run_until(h.now + 1.5)
-    assert h.core.mode is Px4Mode.RTL
+    assert mode(h) is Px4Mode.RTL
     assert acks(h.send(command(176, *HOLD))) == [(176, 0), (176, 0)]
-    assert h.core.mode is Px4Mode.HOLD and h.core.system_status == 4
+    assert mode(h) is Px4Mode.HOLD and h.core.system_status == 4
 
 
 def test_auto_disarm_10_s_after_arming_without_takeoff() -> None:
@@ -220,7 +226,7 @@ def test_unknown_command_is_unsupported_and_command_int_works() -> None:
     assert acks(h.send(command(31010, 0.0))) == [(31010, 3)]
     cmd_int = mavlink.MAVLink_command_int_message(1, 1, 0, 176, 0, 0, 1.0, 4.0, 6.0, 0.0, 0, 0, 0.0)
     assert acks(h.send(cmd_int)) == [(176, 0), (176, 0)]
-    assert h.core.mode is Px4Mode.LAND
+    assert mode(h) is Px4Mode.LAND
 
 
 def test_commands_for_other_systems_are_ignored() -> None:
@@ -311,14 +317,14 @@ def test_fault_offboard_rejected_acks_accepted_then_rejected() -> None:
     h.core.offboard_rejected = True
     h.send(velocity_setpoint(0.0, 0.0, 0.0))
     assert acks(h.send(command(176, *OFFBOARD))) == [(176, 0), (176, 1)]
-    assert h.core.mode is Px4Mode.HOLD
+    assert mode(h) is Px4Mode.HOLD
 
 
 def test_fault_position_lost_in_air_lands_and_hides_position() -> None:
     h = make()
     airborne(h)
     h.core.set_position_lost(True)
-    assert h.core.mode is Px4Mode.LAND and h.core.failsafe_active
+    assert mode(h) is Px4Mode.LAND and h.core.failsafe_active
     since = h.now
     h.run_until(since + 1.0)
     assert h.of_type("GLOBAL_POSITION_INT", since_s=since + 1e-6) == []
@@ -350,8 +356,8 @@ def test_fault_low_battery_warns_then_lands() -> None:
     airborne(h)
     h.core.set_battery_remaining(0.14)
     assert h.core.statustexts[-1].text == "Low battery level! Return advised"
-    assert h.core.mode is Px4Mode.HOLD
+    assert mode(h) is Px4Mode.HOLD
     h.core.set_battery_remaining(0.04)
-    assert h.core.mode is Px4Mode.LAND and h.core.failsafe_active
+    assert mode(h) is Px4Mode.LAND and h.core.failsafe_active
     h.run_until(h.now + 0.5)
     assert h.of_type("SYS_STATUS")[-1][1].battery_remaining == 4

@@ -9,7 +9,8 @@ from __future__ import annotations
 
 import asyncio
 import math
-from collections.abc import AsyncIterator
+import time
+from collections.abc import AsyncIterator, Callable
 from contextlib import asynccontextmanager
 from dataclasses import dataclass
 
@@ -77,11 +78,18 @@ async def wait_mode(flight: Flight, mode: FlightMode, timeout_s: float) -> None:
                 return
 
 
-async def wait_true(predicate: object, timeout_s: float) -> None:
-    assert callable(predicate)
-    async with asyncio.timeout(timeout_s):
-        while not predicate():
-            await asyncio.sleep(0.05)
+def _poll(predicate: Callable[[], bool], timeout_s: float) -> bool:
+    deadline = time.monotonic() + timeout_s
+    while not predicate():
+        if time.monotonic() > deadline:
+            return False
+        time.sleep(0.02)
+    return True
+
+
+async def wait_true(predicate: Callable[[], bool], timeout_s: float) -> None:
+    """Wait for a condition on the mock's ground truth (polled off the event loop)."""
+    assert await asyncio.to_thread(_poll, predicate, timeout_s), "condition not met in time"
 
 
 async def take_off(flight: Flight) -> None:
