@@ -89,7 +89,9 @@ def closest_obstacles(
         return _NONE
     n = spec.origin_n_m + (ii + i0 + 0.5) * res
     e = spec.origin_e_m + (jj + j0 + 0.5) * res
-    d = np.hypot(n - position_ne_m[0], e - position_ne_m[1])
+    # Distance to the cell's edge rather than its centre (never below 1 mm): a cell is an
+    # area, and the vehicle must keep its distance from all of it.
+    d = np.maximum(np.hypot(n - position_ne_m[0], e - position_ne_m[1]) - 0.5 * res, 1e-3)
     near = d <= r_obs_m
     if not np.any(near):
         return _NONE

@@ -75,7 +75,7 @@ class PlannerParams:
     r_obs_m: float = 10.0
     d_prox_m: float = 3.0
     v_max_m_s: float = 5.0
-    sigmoid_k_per_m: float = 3.0
+    sigmoid_k_per_m: float = 1.0
     filter_tau_s: float = 0.4
     accel_limit_m_s2: float | None = None
     stuck_window_s: float = 2.0
@@ -87,7 +87,7 @@ class PlannerParams:
     acceptance_radius_m: float = 1.0
     arrival_speed_gain_per_s: float = 0.8
     obstacle_mode: ObstacleMode = ObstacleMode.CELLS
-    trigger: Trigger = Trigger.PAPER
+    trigger: Trigger = Trigger.IMPROVED
     replan_cooldown_s: float = 2.0
     continuous_rate_hz: float = 2.0
 

@@ -42,9 +42,14 @@ from coaa_offboard.core.gridspec import GridSpec
 from coaa_offboard.core.params import PlannerParams, Trigger
 from coaa_offboard.core.scan import Scan
 from coaa_offboard.core.simplify import segment_is_free, split_and_merge
-from coaa_offboard.core.stuck import StuckDetector
+from coaa_offboard.core.stuck import NetVelocityDetector, StuckDetector
 
 Vec = NDArray[np.float64]
+
+
+def _unit(v: Vec) -> Vec:
+    norm = float(np.hypot(v[0], v[1]))
+    return v / norm if norm > 1e-9 else np.zeros(2)
 
 
 @dataclass(frozen=True)
@@ -86,27 +91,59 @@ class PlannerMode(enum.Enum):
 
 @dataclass(frozen=True)
 class ReplanRequest:
-    """Everything one A* replan needs; pure data, safe to solve on another thread."""
+    """Everything one A* replan needs; pure data, safe to solve on another thread.
 
-    blocked: NDArray[np.bool_]
-    cell_cost: NDArray[np.float64] | None
+    Solving includes the distance transform of the map (inflation and danger cost), so the
+    whole cost of a replan stays off the control loop.
+    """
+
+    occupied: NDArray[np.bool_]
     spec: GridSpec
     start_cell: tuple[int, int]
     goal_cell: tuple[int, int]
     goal_ne_m: Vec
+    inflation_m: float
+    danger_weight: float
+    danger_radius_m: float
     sam_tolerance_m: float
     requested_at_s: float
     reason: str
     leg: int
 
+    def planning_grid(self) -> tuple[NDArray[np.bool_], NDArray[np.float64] | None]:
+        """Blocked cells (occupied, inflated by ``inflation_m``) and the danger cost."""
+        spec = self.spec
+        occupied = self.occupied
+        clearance_m = ndimage.distance_transform_edt(~occupied) * spec.resolution_m
+        blocked = clearance_m < max(self.inflation_m, 0.5 * spec.resolution_m)
+        # The vehicle may sit inside the inflation band, or even among cells the map marks
+        # occupied (a cell is coarser than the clearance): let it out the nearest way. The
+        # goal gets the same treatment for the inflation band only.
+        r = int(np.ceil(self.inflation_m / spec.resolution_m))
+        (si, sj), (gi, gj) = self.start_cell, self.goal_cell
+        for ci, cj, keep_occupied in ((si, sj, False), (gi, gj, True)):
+            i0, i1 = max(ci - r, 0), min(ci + r + 1, spec.n_rows)
+            j0, j1 = max(cj - r, 0), min(cj + r + 1, spec.n_cols)
+            if i0 < i1 and j0 < j1:
+                if keep_occupied:
+                    blocked[i0:i1, j0:j1] &= occupied[i0:i1, j0:j1]
+                else:
+                    blocked[i0:i1, j0:j1] = False
+        cell_cost: NDArray[np.float64] | None = None
+        if self.danger_weight > 0.0:
+            x = np.clip(1.0 - clearance_m / self.danger_radius_m, 0.0, 1.0)
+            cell_cost = 1.0 + self.danger_weight * x * x
+        return blocked, cell_cost
+
     def solve(self) -> PlanResult:
         """Run A* and split-and-merge; return the waypoints in NED [m]."""
-        result = astar(self.blocked, self.start_cell, self.goal_cell, self.cell_cost)
+        blocked, cell_cost = self.planning_grid()
+        result = astar(blocked, self.start_cell, self.goal_cell, cell_cost)
         if result.status is not PathStatus.FOUND:
             return PlanResult(self, result, np.zeros((0, 2)))
         cells = result.path.astype(np.float64) + 0.5
         keep = split_and_merge(
-            cells, self.sam_tolerance_m / self.spec.resolution_m, blocked=self.blocked
+            cells, self.sam_tolerance_m / self.spec.resolution_m, blocked=blocked
         )
         n, e = self.spec.cell_to_world(result.path[keep, 0], result.path[keep, 1])
         waypoints = np.stack([n, e], axis=1)[1:]  # drop the start
@@ -198,6 +235,7 @@ class Planner:
         self.path_acceptance_m = path_acceptance_m
         self.filter: VelocityFilter = make_filter(params.filter_tau_s, params.accel_limit_m_s2)
         self.stuck = StuckDetector(params.stuck_window_samples, params.stuck_speed_m_s)
+        self.net = NetVelocityDetector(params.stuck_window_samples, params.stuck_speed_m_s)
         self.counters = _Counters()
         self.mission_index = 0
         self.mode = PlannerMode.AVOID
@@ -250,6 +288,7 @@ class Planner:
         self.path_index = 0
         self._pending = None
         self.stuck.reset()
+        self.net.reset()
         self._on_new_leg(now_s)
         if self.mission_index >= len(self.mission):
             self.mission_index = len(self.mission) - 1
@@ -264,30 +303,18 @@ class Planner:
     # ------------------------------------------------------------------ replanning
     def _make_request(self, position: Vec, now_s: float, reason: str) -> ReplanRequest:
         spec = self.grid.spec
-        occupied = self.grid.occupied
-        clearance_m = ndimage.distance_transform_edt(~occupied) * spec.resolution_m
-        blocked = clearance_m < max(self.inflation_m, 0.5 * spec.resolution_m)
         si, sj = (int(v) for v in spec.world_to_cell(position[0], position[1]))
         wp = self.current_waypoint
         gi, gj = (int(v) for v in spec.world_to_cell(wp.north_m, wp.east_m))
-        # The vehicle may sit inside the inflation band: let it out, and let the goal in.
-        for ci, cj in ((si, sj), (gi, gj)):
-            r = int(np.ceil(self.inflation_m / spec.resolution_m))
-            i0, i1 = max(ci - r, 0), min(ci + r + 1, spec.n_rows)
-            j0, j1 = max(cj - r, 0), min(cj + r + 1, spec.n_cols)
-            if i0 < i1 and j0 < j1:
-                blocked[i0:i1, j0:j1] &= occupied[i0:i1, j0:j1]
-        cell_cost: NDArray[np.float64] | None = None
-        if self.params.danger_weight > 0.0:
-            x = np.clip(1.0 - clearance_m / self.params.danger_radius_m, 0.0, 1.0)
-            cell_cost = 1.0 + self.params.danger_weight * x * x
         return ReplanRequest(
-            blocked=blocked,
-            cell_cost=cell_cost,
+            occupied=self.grid.occupied.copy(),
             spec=spec,
             start_cell=(si, sj),
             goal_cell=(gi, gj),
             goal_ne_m=wp.ne,
+            inflation_m=self.inflation_m,
+            danger_weight=self.params.danger_weight,
+            danger_radius_m=self.params.danger_radius_m,
             sam_tolerance_m=self.params.sam_tolerance_m,
             requested_at_s=now_s,
             reason=reason,
@@ -324,6 +351,7 @@ class Planner:
             self.mode = PlannerMode.NO_PATH
             self.counters.events.append(f"no path ({plan.astar.reason})")
         self.stuck.reset()
+        self.net.reset()
 
     # ------------------------------------------------------------------ path following
     def _path_target(self, position: Vec) -> Vec | None:
@@ -351,6 +379,20 @@ class Planner:
         return any(
             not segment_is_free(occ, cells[k], cells[k + 1]) for k in range(cells.shape[0] - 1)
         )
+
+    def _leg_is_clear(self, position: Vec, target: Vec) -> bool:
+        """True if a band of half the inflation either side of the straight line to
+        ``target`` crosses no known obstacle cell."""
+        spec = self.grid.spec
+        origin = np.array([spec.origin_n_m, spec.origin_e_m])
+        d = _unit(target - position)
+        side = np.array([-d[1], d[0]]) * (0.5 * self.inflation_m)
+        for offset in (np.zeros(2), side, -side):
+            a = (position + offset - origin) / spec.resolution_m
+            b = (target + offset - origin) / spec.resolution_m
+            if not segment_is_free(self.grid.occupied, a, b):
+                return False
+        return True
 
     # ------------------------------------------------------------------ the tick
     def _integrate(self, state: VehicleState2D, scan: Scan | None) -> None:
@@ -452,8 +494,14 @@ class CoaaPlanner(Planner):
         map_version = self.grid.version
         self._integrate(state, scan)
         map_changed = self.grid.version != map_version
-        was_stuck = self.stuck.stuck
+        improved = self.params.trigger is Trigger.IMPROVED
+        was_stuck = self.net.stuck if improved else self.stuck.stuck
         stuck = self.stuck.update(float(np.hypot(*state.velocity_ne_m_s)))
+        if improved:
+            # Net progress, against what the speed limit allows right now: in a narrow gap
+            # V_a itself may be below the fixed threshold without the vehicle being stuck.
+            self.net.threshold_m_s = min(self.params.stuck_speed_m_s, 0.5 * self._v_a)
+            stuck = self.net.update(np.asarray(state.velocity_ne_m_s, dtype=np.float64))
         if stuck and not was_stuck:
             self.counters.stuck_events += 1
             self.counters.events.append("stuck")
@@ -512,6 +560,19 @@ class CoaaPlanner(Planner):
             self.params.obstacle_mode,
         )
         p = self.params
+        if (
+            improved
+            and self.mode is PlannerMode.FOLLOW_PATH
+            and self._leg_is_clear(position, target)
+        ):
+            # Trust the A* path while the map shows its leg clear: fly it straight with the
+            # sigmoid speed limit, as continuous A* does (docs/algorithm.md).
+            v_a = min(
+                sigmoid_speed(obstacles.d1_m, p.v_max_m_s, p.d_prox_m, p.sigmoid_k_per_m),
+                self._arrival_limit(position, target, stops),
+            )
+            self._d1_m, self._v_a = obstacles.d1_m, v_a
+            return self._output(_unit(target - position) * v_a, False, events_from, replan)
         cmd = avoidance_command(
             position,
             target,

@@ -56,3 +56,41 @@ class StuckDetector:
     def stuck(self) -> bool:
         """The DIS flag: window full and mean speed below the threshold."""
         return self._count >= self.window_samples and self.mean_speed_m_s < self.threshold_m_s
+
+
+class NetVelocityDetector:
+    """|mean V| over the window: the net displacement rate (the improved trigger).
+
+    Eq. 16 averages the speed |V|, which stays high while the vehicle circles or swings
+    between two obstacles (a limit cycle). Averaging the velocity *vector* first measures
+    how far the vehicle actually got in t_f, which is near zero in both cases.
+    """
+
+    def __init__(self, window_samples: int, threshold_m_s: float) -> None:
+        if window_samples < 1:
+            raise ValueError(f"window_samples must be >= 1, got {window_samples}")
+        self.window_samples = window_samples
+        self.threshold_m_s = threshold_m_s
+        self._buf = np.zeros((window_samples, 2))
+        self._count = 0
+
+    def reset(self) -> None:
+        self._buf[:] = 0.0
+        self._count = 0
+
+    def update(self, velocity_ne_m_s: np.ndarray) -> bool:
+        self._buf[self._count % self.window_samples] = velocity_ne_m_s[:2]
+        self._count += 1
+        return self.stuck
+
+    @property
+    def net_speed_m_s(self) -> float:
+        n = min(self._count, self.window_samples)
+        if n == 0:
+            return float("nan")
+        mean = self._buf[:n].mean(axis=0)
+        return float(np.hypot(mean[0], mean[1]))
+
+    @property
+    def stuck(self) -> bool:
+        return self._count >= self.window_samples and self.net_speed_m_s < self.threshold_m_s

@@ -4,8 +4,9 @@ simulated rangefinder in a ground-truth world, faster than real time, determinis
 One tick of the control loop (``rate_hz``, 20 Hz default):
 
 1. the sensor produces a scan when it is due (``RangefinderParams.rate_hz``),
-2. the planner steps (map update, vector field, filter, A* when triggered) - this is the
-   only part counted in ``cpu_s``,
+2. the planner steps (map update, vector field, filter) and, when it asks for one, its A*
+   replan is solved (distance transform, A*, split-and-merge): ``cpu_s`` counts these two
+   alone, split into ``tick_cpu_s`` and ``planning_cpu_s``,
 3. the command goes to the vehicle model as PX4 would receive it, and the model advances
    one control period,
 4. the truth is checked: clearance to the nearest obstacle, collisions.
@@ -40,6 +41,39 @@ from coaa_offboard.sim.vehicle import Setpoint, VehicleModel, VehicleParams
 from coaa_offboard.sim.world import World
 
 
+class AnchorShaper:
+    """Turns velocity commands into PX4 position+velocity setpoints, as the live app does.
+
+    A reference point moves with the commanded velocity and is never allowed more than
+    ``max_lead_m`` ahead of the vehicle; PX4 flies ``ff + MPC_XY_P * (anchor - position)``,
+    so the vehicle tracks the commanded path tightly instead of with the slow creep of a bare
+    velocity setpoint (PX4_FACTS, "Horizontal velocity response"). A hold freezes the anchor.
+    """
+
+    def __init__(self, max_lead_m: float) -> None:
+        self.max_lead_m = max_lead_m
+        self._anchor: NDArray[np.float64] | None = None
+        self._holding = False
+
+    def update(
+        self,
+        position_ne_m: NDArray[np.float64],
+        velocity_ne_m_s: NDArray[np.float64],
+        hold: bool,
+        dt_s: float,
+    ) -> NDArray[np.float64]:
+        if self._anchor is None or (hold and not self._holding):
+            self._anchor = position_ne_m.copy()
+        self._holding = hold
+        if not hold:
+            self._anchor = self._anchor + velocity_ne_m_s * dt_s
+            lead = self._anchor - position_ne_m
+            dist = float(np.hypot(lead[0], lead[1]))
+            if dist > self.max_lead_m:
+                self._anchor = position_ne_m + lead * (self.max_lead_m / dist)
+        return self._anchor.copy()
+
+
 class Algorithm(enum.Enum):
     COAA = "coaa"
     CONTINUOUS_ASTAR = "continuous-astar"
@@ -71,6 +105,8 @@ class SimConfig:
         Optional ``map_server`` YAML of a map learned by an earlier flight.
     record_every
         Keep every k-th tick of the trajectory.
+    anchor_max_m
+        Largest lead of the position setpoint over the vehicle (see AnchorShaper) [m].
     """
 
     algorithm: Algorithm = Algorithm.COAA
@@ -83,6 +119,7 @@ class SimConfig:
     seed: int = 0
     prior_map: Path | None = None
     record_every: int = 2
+    anchor_max_m: float = 1.0
 
 
 @dataclass
@@ -96,6 +133,8 @@ class RunResult:
     flight_time_s: float
     path_length_m: float
     cpu_s: float
+    tick_cpu_s: float
+    planning_cpu_s: float
     astar_calls: int
     astar_expansions: int
     stuck_events: int
@@ -116,6 +155,8 @@ class RunResult:
             "flight_time_s": round(self.flight_time_s, 3),
             "path_length_m": round(self.path_length_m, 3),
             "cpu_s": round(self.cpu_s, 6),
+            "tick_cpu_s": round(self.tick_cpu_s, 6),
+            "planning_cpu_s": round(self.planning_cpu_s, 6),
             "astar_calls": self.astar_calls,
             "astar_expansions": self.astar_expansions,
             "stuck_events": self.stuck_events,
@@ -146,10 +187,9 @@ def make_planner(
     vehicle_radius_m: float,
 ) -> Planner:
     """The planner of an algorithm, with A* inflation from the vehicle radius."""
-    inflation = vehicle_radius_m + 0.5 * grid.spec.resolution_m
-    if algorithm is Algorithm.COAA:
-        return CoaaPlanner(params, grid, waypoints, inflation_m=inflation)
-    return ContinuousAStarPlanner(params, grid, waypoints, inflation_m=inflation)
+    inflation = vehicle_radius_m + grid.spec.resolution_m
+    cls = CoaaPlanner if algorithm is Algorithm.COAA else ContinuousAStarPlanner
+    return cls(params, grid, waypoints, inflation_m=inflation, inline_replan=False)
 
 
 def run_mission(
@@ -193,7 +233,8 @@ def run_mission(
 
     traj: list[tuple[float, float]] = [start]
     replans: list[tuple[float, float]] = []
-    cpu_s = 0.0
+    tick_cpu_s = 0.0
+    planning_cpu_s = 0.0
     collisions = 0
     in_collision = False
     min_clearance = float("inf")
@@ -203,6 +244,7 @@ def run_mission(
     reason = "timeout"
     state = model.state
     last_calls = 0
+    shaper = AnchorShaper(cfg.anchor_max_m)
     while t < cfg.max_time_s:
         pos = state.position_ned_m[:2].copy()
         scan = None
@@ -212,21 +254,26 @@ def run_mission(
         vs = VehicleState2D(pos, state.velocity_ned_m_s[:2].copy(), state.yaw_rad)
         c0 = time.process_time()
         out = planner.step(vs, scan, t)
-        cpu_s += time.process_time() - c0
+        c1 = time.process_time()
+        tick_cpu_s += c1 - c0
+        if out.replan is not None:
+            # Solved at once (the live app solves it in an executor meanwhile).
+            planner.accept_plan(out.replan.solve())
+            planning_cpu_s += time.process_time() - c1
         if out.status.astar_calls != last_calls:
             replans.append((float(pos[0]), float(pos[1])))
             last_calls = out.status.astar_calls
         if planner.mode is PlannerMode.DONE:
             reason = "mission complete"
             break
-        if out.hold_position:
-            sp = Setpoint.position(float(pos[0]), float(pos[1]), -alt)
-        else:
-            v = out.velocity_ne_m_s
-            sp = Setpoint(
-                position_ned_m=(float("nan"), float("nan"), -alt),
-                velocity_ned_m_s=(float(v[0]), float(v[1]), float("nan")),
-            )
+        anchor = shaper.update(pos, out.velocity_ne_m_s, out.hold_position, dt)
+        v = out.velocity_ne_m_s if not out.hold_position else np.zeros(2)
+        sp = Setpoint.position(
+            float(anchor[0]),
+            float(anchor[1]),
+            -alt,
+            feedforward_ned_m_s=(float(v[0]), float(v[1]), 0.0),
+        )
         state = model.step(sp, dt)
         t += dt
         ticks += 1
@@ -250,7 +297,9 @@ def run_mission(
         reason=reason if collisions == 0 else f"{reason}, {collisions} collision(s)",
         flight_time_s=t,
         path_length_m=path_length,
-        cpu_s=cpu_s,
+        cpu_s=tick_cpu_s + planning_cpu_s,
+        tick_cpu_s=tick_cpu_s,
+        planning_cpu_s=planning_cpu_s,
         astar_calls=c.astar_calls,
         astar_expansions=c.astar_expansions,
         stuck_events=c.stuck_events,

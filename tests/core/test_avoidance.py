@@ -115,11 +115,13 @@ def test_distinct_mode_returns_one_point_per_obstacle() -> None:
     assert obs.count == 2
     assert np.hypot(obs.points_ne_m[0, 0] - 4.0, obs.points_ne_m[0, 1] - 1.0) < 1.0
     assert np.hypot(obs.points_ne_m[1, 0] - 4.0, obs.points_ne_m[1, 1] + 5.0) < 1.0
-    # The closest cell of palm B is the true closest one (brute force).
+    # The closest cell of palm B is the true closest one (brute force); distances are to
+    # the cell's edge, half a cell less than to its centre.
     ii, jj = np.nonzero(occ)
     n, e = spec.cell_to_world(ii, jj)
     in_b = np.hypot(n - 4.0, e + 5.0) < 1.0
-    assert np.isclose(obs.distances_m[1], np.min(np.hypot(n[in_b], e[in_b])))
+    expected = np.min(np.hypot(n[in_b], e[in_b])) - 0.5 * spec.resolution_m
+    assert np.isclose(obs.distances_m[1], expected)
 
 
 def test_obstacles_beyond_r_obs_are_ignored() -> None:
