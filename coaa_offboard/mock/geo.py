@@ -53,14 +53,17 @@ def ned_to_geodetic(origin: GeoPoint, north_m: float, east_m: float, down_m: flo
     meridian_m, parallel_m = _radii_m(origin.lat_deg)
     lat = origin.lat_deg + math.degrees(north_m / meridian_m)
     lon = origin.lon_deg + math.degrees(east_m / parallel_m)
-    lon = (lon + 180.0) % 360.0 - 180.0
+    if not -180.0 <= lon <= 180.0:
+        lon = (lon + 180.0) % 360.0 - 180.0
     return GeoPoint(lat, lon, origin.alt_m - down_m)
 
 
 def geodetic_to_ned(origin: GeoPoint, point: GeoPoint) -> tuple[float, float, float]:
     """The NED coordinates [m] of ``point`` in the frame at ``origin``."""
     meridian_m, parallel_m = _radii_m(origin.lat_deg)
-    dlon = (point.lon_deg - origin.lon_deg + 180.0) % 360.0 - 180.0
+    dlon = point.lon_deg - origin.lon_deg
+    if not -180.0 <= dlon <= 180.0:
+        dlon = (dlon + 180.0) % 360.0 - 180.0
     north = math.radians(point.lat_deg - origin.lat_deg) * meridian_m
     east = math.radians(dlon) * parallel_m
     return north, east, origin.alt_m - point.alt_m
