@@ -1,0 +1,129 @@
+"""``coaa-bench compare``: the paper's Phase 2, COAA* against continuous A*.
+
+For each of the four seeded random maps (the paper's Figure 7: scattered discs, blocks,
+forest, maze) the same mission is flown by COAA* (improved trigger, the default), COAA*
+with the paper's trigger, and continuous A* at 2 Hz: same A* code, vehicle model, sensor
+and Table 1 parameters. ``cpu_s`` is the algorithm's CPU time (``tick_cpu_s`` for map
+updates and the vector field, ``planning_cpu_s`` for the replans).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from dataclasses import replace
+from pathlib import Path
+from typing import Any
+
+from coaa_offboard.core.params import PlannerParams, Trigger
+from coaa_offboard.sim.engine import Algorithm, RunResult, SimConfig, run_mission
+from coaa_offboard.sim.worlds import random_map
+
+MAP_KINDS = ("scattered", "blocks", "forest", "maze")
+_FIELDS = (
+    "success", "collisions", "flight_time_s", "path_length_m", "cpu_s", "tick_cpu_s",
+    "planning_cpu_s", "astar_calls", "astar_expansions", "stuck_events", "min_clearance_m",
+)  # fmt: skip
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--json", action="store_true", help="print one JSON object")
+    parser.add_argument("--plot", type=Path, help="write a PNG of the four maps and paths")
+    parser.add_argument("--seed", type=int, default=1, help="seed of the four maps")
+    parser.add_argument("--max-time-s", type=float, default=400.0)
+
+
+def _ratio(a: float, b: float) -> float | None:
+    return round(a / b, 2) if b > 0 else None
+
+
+def compare(seed: int, max_time_s: float) -> tuple[dict[str, Any], list[list[RunResult]]]:
+    base = PlannerParams()
+    runs: list[list[RunResult]] = []
+    maps: list[dict[str, Any]] = []
+    for kind in MAP_KINDS:
+        world = random_map(kind, seed)
+        flights = [
+            run_mission(world, base, SimConfig(Algorithm.COAA, max_time_s)),
+            run_mission(
+                world, replace(base, trigger=Trigger.PAPER), SimConfig(Algorithm.COAA, max_time_s)
+            ),
+            run_mission(world, base, SimConfig(Algorithm.CONTINUOUS_ASTAR, max_time_s)),
+        ]
+        runs.append(flights)
+        coaa, paper, cont = ({k: r.metrics()[k] for k in _FIELDS} for r in flights)
+        maps.append(
+            {
+                "name": world.name,
+                "coaa": coaa,
+                "coaa_paper_trigger": paper,
+                "continuous_astar": cont,
+                "ratios": {
+                    "cpu_continuous_over_coaa": _ratio(flights[2].cpu_s, flights[0].cpu_s),
+                    "planning_cpu_continuous_over_coaa": _ratio(
+                        flights[2].planning_cpu_s, flights[0].planning_cpu_s
+                    ),
+                    "expansions_continuous_over_coaa": _ratio(
+                        flights[2].astar_expansions, flights[0].astar_expansions
+                    ),
+                    "flight_time_coaa_over_continuous": _ratio(
+                        flights[0].flight_time_s, flights[2].flight_time_s
+                    ),
+                },
+            }
+        )
+    return {"seed": seed, "params": "PlannerParams() defaults (Table 1)", "maps": maps}, runs
+
+
+def plot(runs: list[list[RunResult]], seed: int, path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from coaa_offboard.sim.worlds import plot_world
+
+    fig, axes = plt.subplots(1, len(runs), figsize=(5 * len(runs), 5))
+    for ax, kind, flights in zip(axes, MAP_KINDS, runs, strict=True):
+        plot_world(random_map(kind, seed), ax)
+        for r, style, label in zip(
+            flights,
+            ("b-", "c--", "r-"),
+            ("COAA*", "COAA* (paper trigger)", "continuous A*"),
+            strict=True,
+        ):
+            ax.plot(r.trajectory_ne_m[:, 1], r.trajectory_ne_m[:, 0], style, lw=1, label=label)
+        ax.set_title(kind)
+    axes[0].legend(loc="lower right", fontsize=7)
+    fig.tight_layout()
+    fig.savefig(path, dpi=90)
+    plt.close(fig)
+
+
+def run(args: argparse.Namespace) -> int:
+    result, runs = compare(args.seed, args.max_time_s)
+    if args.plot:
+        plot(runs, args.seed, args.plot)
+    if args.json:
+        print(json.dumps(result))
+        return 0
+    from rich.console import Console
+    from rich.table import Table
+
+    table = Table(title=f"COAA* vs continuous A* (maps seed {args.seed})")
+    for col in ("map", "algorithm", "ok", "coll", "flight s", "cpu s", "plan cpu s", "A* calls",
+                "expansions"):  # fmt: skip
+        table.add_column(col)
+    for m in result["maps"]:
+        for key in ("coaa", "coaa_paper_trigger", "continuous_astar"):
+            r = m[key]
+            table.add_row(
+                m["name"], key, str(r["success"]), str(r["collisions"]),
+                f"{r['flight_time_s']:.1f}", f"{r['cpu_s']:.3f}", f"{r['planning_cpu_s']:.3f}",
+                str(r["astar_calls"]), str(r["astar_expansions"]),
+            )  # fmt: skip
+    console = Console()
+    console.print(table)
+    for m in result["maps"]:
+        console.print(f"{m['name']}: {m['ratios']}")
+    return 0

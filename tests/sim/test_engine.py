@@ -1,0 +1,53 @@
+"""The offline simulation engine: whole flights with the PX4 vehicle model."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from coaa_offboard.core.params import PlannerParams
+from coaa_offboard.sim.engine import Algorithm, AnchorShaper, SimConfig, run_mission
+from coaa_offboard.sim.worlds import random_map
+
+
+def test_anchor_never_leads_more_than_its_bound() -> None:
+    shaper = AnchorShaper(1.0)
+    pos = np.zeros(2)
+    for _ in range(100):  # the vehicle does not move: the anchor must stop 1 m ahead
+        anchor = shaper.update(pos, np.array([5.0, 0.0]), False, 0.05)
+    assert np.allclose(anchor, [1.0, 0.0])
+    held = shaper.update(np.array([0.3, 0.0]), np.zeros(2), True, 0.05)
+    assert np.allclose(held, [0.3, 0.0])  # a hold anchors where the vehicle is
+    assert np.allclose(shaper.update(np.array([0.5, 0.0]), np.zeros(2), True, 0.05), held)
+
+
+def test_coaa_flies_the_blocks_map_without_collision() -> None:
+    world = random_map("blocks", 1)
+    result = run_mission(world, PlannerParams(), SimConfig(Algorithm.COAA, max_time_s=200.0))
+    assert result.success, result.reason
+    assert result.collisions == 0
+    assert result.min_clearance_m > 0.4
+    end = result.trajectory_ne_m[-1]
+    assert np.hypot(end[0] - world.goal[0], end[1] - world.goal[1]) <= 1.0
+    assert 0 < result.astar_calls < 20
+    # Flight time can't beat a straight line at V_max.
+    straight = np.hypot(world.goal[0] - world.start[0], world.goal[1] - world.start[1])
+    assert result.flight_time_s > straight / 5.0
+    assert result.cpu_s == result.tick_cpu_s + result.planning_cpu_s
+
+
+def test_continuous_astar_replans_at_two_hertz() -> None:
+    world = random_map("blocks", 1)
+    result = run_mission(
+        world, PlannerParams(), SimConfig(Algorithm.CONTINUOUS_ASTAR, max_time_s=200.0)
+    )
+    assert result.success, result.reason
+    expected = result.flight_time_s * 2.0
+    assert abs(result.astar_calls - expected) <= 2
+
+
+def test_runs_are_deterministic() -> None:
+    world = random_map("scattered", 2)
+    a = run_mission(world, PlannerParams(), SimConfig(max_time_s=30.0))
+    b = run_mission(world, PlannerParams(), SimConfig(max_time_s=30.0))
+    assert np.array_equal(a.trajectory_ne_m, b.trajectory_ne_m)
+    assert a.astar_expansions == b.astar_expansions
