@@ -2,13 +2,11 @@
 
 Subcommands::
 
-    coaa-bench astar MAP.map SCEN.scen [--json]   A* against MovingAI optimal lengths
+    coaa-bench astar MAP.map SCEN.scen [--json] [--limit K]
+                                                  A* against MovingAI optimal lengths
     coaa-bench step [--json]                      control-tick and replan latency
     coaa-bench compare [--json] [--plot FILE]     COAA* against continuous A* (Phase 2)
-    coaa-bench navigate MAP SCEN --cell-m C       fly MovingAI scenarios, map unknown
-    coaa-bench phase1 [--plot DIR]                factory twice and the estate route
     coaa-bench vehicle [--json]                   vehicle model against recorded PX4 runs
-    coaa-bench report                             regenerate docs/benchmarks.md
 """
 
 from __future__ import annotations
@@ -23,10 +21,7 @@ _SUBCOMMANDS = {
     "astar": ("coaa_offboard.bench.astar_bench", "A* on MovingAI scenarios (danger weight 0)"),
     "step": ("coaa_offboard.bench.step_bench", "control-tick and replan latency"),
     "compare": ("coaa_offboard.bench.compare_bench", "COAA* vs continuous A* on the 4 maps"),
-    "navigate": ("coaa_offboard.bench.navigate_bench", "fly MovingAI scenarios, map unknown"),
-    "phase1": ("coaa_offboard.bench.phase1_bench", "factory twice and the estate route"),
     "vehicle": ("coaa_offboard.bench.vehicle_bench", "vehicle model vs recorded PX4 SITL"),
-    "report": ("coaa_offboard.bench.report", "regenerate docs/benchmarks.md"),
 }
 
 
