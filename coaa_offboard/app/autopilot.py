@@ -1,0 +1,359 @@
+"""The executor's view of the vehicle: an :class:`Autopilot` Protocol and its MAVSDK 4.x
+implementation (``mavsdk.asyncio``).
+
+Telemetry is kept as a latest-value :class:`Telemetry` snapshot, updated by subscription
+tasks (:meth:`Autopilot.run_telemetry`), so the control loop reads it without awaiting.
+
+Thread safety: :meth:`MavsdkAutopilot.emergency_hold` is called from the watchdog thread.
+It reads the latest position from, and sends the hold through, the *same* native MAVSDK
+plugin instances the asyncio wrappers use (a second ``Offboard`` instance would start a
+second 20 Hz re-send stream fighting the first). The asyncio wrappers themselves call those
+synchronous native functions from ``run_in_executor`` worker threads, and the ctypes calls
+release the GIL, so one more calling thread is within the binding's contract.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import enum
+import logging
+import math
+import threading
+import time
+from collections.abc import AsyncIterator
+from dataclasses import dataclass, replace
+from typing import Any, Protocol
+
+from coaa_offboard.app.setpoints import OffboardSetpoint
+from coaa_offboard.errors import (
+    ArmingDenied,
+    ConnectionTimeout,
+    FlightError,
+    OffboardRejected,
+    PreflightError,
+)
+
+_log = logging.getLogger(__name__)
+
+
+class Mode(enum.Enum):
+    """Flight modes the executor distinguishes (MAVSDK's names)."""
+
+    UNKNOWN = "unknown"
+    READY = "ready"
+    TAKEOFF = "takeoff"
+    HOLD = "hold"
+    MISSION = "mission"
+    RTL = "rtl"
+    LAND = "land"
+    OFFBOARD = "offboard"
+    MANUAL = "manual"
+    POSCTL = "posctl"
+    ALTCTL = "altctl"
+    OTHER = "other"
+
+
+@dataclass(frozen=True)
+class Telemetry:
+    """Latest vehicle state (local NED about the take-off point).
+
+    ``updated_s`` is the clock time of the newest position sample [s], None before any.
+    """
+
+    position_ned_m: tuple[float, float, float] = (math.nan, math.nan, math.nan)
+    velocity_ned_m_s: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    yaw_deg: float = 0.0
+    mode: Mode = Mode.UNKNOWN
+    armed: bool = False
+    in_air: bool = False
+    landed: bool = True
+    updated_s: float | None = None
+    last_statustext: str = ""
+
+
+class Autopilot(Protocol):
+    """What the executor needs of a vehicle. Every method may raise a
+    :class:`~coaa_offboard.errors.FlightError`."""
+
+    async def connect(self, url: str, timeout_s: float) -> None: ...
+
+    async def run_telemetry(self) -> None:
+        """Keep :meth:`telemetry` up to date until cancelled."""
+
+    def telemetry(self) -> Telemetry: ...
+
+    async def wait_healthy(self, timeout_s: float) -> None:
+        """Local position, home and pre-arm checks OK (PreflightError on timeout)."""
+
+    async def set_takeoff_altitude(self, altitude_m: float) -> None: ...
+
+    async def arm(self) -> None: ...
+
+    async def takeoff(self) -> None: ...
+
+    async def send_setpoint(self, setpoint: OffboardSetpoint) -> None: ...
+
+    async def start_offboard(self) -> None: ...
+
+    async def hold(self) -> None:
+        """Switch to HOLD (leaves offboard)."""
+
+    async def land(self) -> None: ...
+
+    async def return_to_launch(self) -> None: ...
+
+    def emergency_hold(self) -> None:
+        """Thread-safe, non-blocking: replace the setpoint stream with a position hold at the
+        current estimated position (called by the watchdog thread)."""
+
+    def statustexts_since(self, index: int) -> list[str]:
+        """STATUSTEXTs received after the first ``index`` ones."""
+
+    async def close(self) -> None: ...
+
+
+_MODE_NAMES = {
+    "READY": Mode.READY,
+    "TAKEOFF": Mode.TAKEOFF,
+    "HOLD": Mode.HOLD,
+    "MISSION": Mode.MISSION,
+    "RETURN_TO_LAUNCH": Mode.RTL,
+    "LAND": Mode.LAND,
+    "OFFBOARD": Mode.OFFBOARD,
+    "MANUAL": Mode.MANUAL,
+    "POSCTL": Mode.POSCTL,
+    "ALTCTL": Mode.ALTCTL,
+    "UNKNOWN": Mode.UNKNOWN,
+}
+
+
+def _mode_of(flight_mode: Any) -> Mode:
+    return _MODE_NAMES.get(getattr(flight_mode, "name", str(flight_mode)), Mode.OTHER)
+
+
+def _route_mavsdk_log() -> None:
+    """Send the C++ core's log lines to Python logging instead of coloured stdout."""
+    from mavsdk.logging import LogLevel, log_subscribe
+
+    core_log = logging.getLogger("mavsdk")
+    levels = {
+        LogLevel.DEBUG: logging.DEBUG,
+        LogLevel.INFO: logging.INFO,
+        LogLevel.WARN: logging.WARNING,
+        LogLevel.ERROR: logging.ERROR,
+    }
+
+    def handler(level: Any, message: str, file: str | None, line: int) -> bool:
+        core_log.log(levels.get(level, logging.INFO), "%s", message)
+        return True
+
+    log_subscribe(handler)
+
+
+class MavsdkAutopilot:
+    """:class:`Autopilot` over MAVSDK 4.x's asyncio API.
+
+    Parameters
+    ----------
+    clock
+        Monotonic clock for ``Telemetry.updated_s`` [s].
+    """
+
+    def __init__(self, clock: Any = time.monotonic) -> None:
+        self._clock = clock
+        self._mavsdk: Any = None
+        self._system: Any = None
+        self._action: Any = None
+        self._telemetry_plugin: Any = None
+        self._offboard: Any = None
+        self._state = Telemetry()
+        self._texts: list[str] = []
+        self._hold_lock = threading.Lock()
+        self._hold_yaw_deg = 0.0
+        self._hold_down_m: float | None = None
+
+    # -- connection ------------------------------------------------------------------
+    async def connect(self, url: str, timeout_s: float) -> None:
+        from mavsdk.asyncio import ComponentType, Configuration, Mavsdk
+        from mavsdk.asyncio.plugins.action import ActionAsync
+        from mavsdk.asyncio.plugins.offboard import OffboardAsync
+        from mavsdk.asyncio.plugins.telemetry import TelemetryAsync
+
+        _route_mavsdk_log()
+        self._mavsdk = Mavsdk(
+            Configuration.create_with_component_type(ComponentType.GROUND_STATION)
+        )
+        try:
+            await self._mavsdk.add_any_connection(url)
+        except Exception as exc:
+            raise ConnectionTimeout(f"cannot open MAVLink connection {url}: {exc}") from exc
+        system = await self._mavsdk.first_autopilot(timeout_s=timeout_s)
+        if system is None:
+            raise ConnectionTimeout(f"no autopilot on {url} within {timeout_s:.0f} s")
+        self._system = system
+        self._action = ActionAsync(system)
+        self._telemetry_plugin = TelemetryAsync(system)
+        self._offboard = OffboardAsync(system)
+        if not hasattr(self._offboard, "_plugin") or not hasattr(
+            self._telemetry_plugin, "_plugin"
+        ):
+            raise FlightError("this mavsdk build lacks the native plugin the watchdog needs")
+
+    async def close(self) -> None:
+        if self._mavsdk is not None:
+            self._mavsdk.destroy()
+            self._mavsdk = None
+
+    # -- telemetry -------------------------------------------------------------------
+    def telemetry(self) -> Telemetry:
+        return self._state
+
+    def statustexts_since(self, index: int) -> list[str]:
+        return self._texts[index:]
+
+    async def run_telemetry(self) -> None:
+        tel = self._telemetry_plugin
+        async with asyncio.TaskGroup() as tg:
+            tg.create_task(self._follow(tel.subscribe_position_velocity_ned(), self._on_pv))
+            tg.create_task(self._follow(tel.subscribe_heading(), self._on_heading))
+            tg.create_task(self._follow(tel.subscribe_flight_mode(), self._on_mode))
+            tg.create_task(self._follow(tel.subscribe_armed(), self._on_armed))
+            tg.create_task(self._follow(tel.subscribe_in_air(), self._on_in_air))
+            tg.create_task(self._follow(tel.subscribe_status_text(), self._on_text))
+
+    @staticmethod
+    async def _follow(gen: AsyncIterator[Any], fn: Any) -> None:
+        async for item in gen:
+            fn(item)
+
+    def _on_pv(self, pv: Any) -> None:
+        p, v = pv.position, pv.velocity
+        self._state = replace(
+            self._state,
+            position_ned_m=(p.north_m, p.east_m, p.down_m),
+            velocity_ned_m_s=(v.north_m_s, v.east_m_s, v.down_m_s),
+            updated_s=self._clock(),
+        )
+
+    def _on_heading(self, h: Any) -> None:
+        self._state = replace(self._state, yaw_deg=float(h.heading_deg))
+
+    def _on_mode(self, m: Any) -> None:
+        self._state = replace(self._state, mode=_mode_of(m))
+
+    def _on_armed(self, armed: bool) -> None:
+        self._state = replace(self._state, armed=bool(armed))
+
+    def _on_in_air(self, in_air: bool) -> None:
+        self._state = replace(self._state, in_air=bool(in_air), landed=not in_air)
+
+    def _on_text(self, t: Any) -> None:
+        self._texts.append(str(t.text))
+        self._state = replace(self._state, last_statustext=str(t.text))
+        _log.info("autopilot: %s", t.text)
+
+    async def wait_healthy(self, timeout_s: float) -> None:
+        last: Any = None
+        try:
+            async with asyncio.timeout(timeout_s):
+                async for health in self._telemetry_plugin.subscribe_health():
+                    last = health
+                    if (
+                        health.is_local_position_ok
+                        and health.is_home_position_ok
+                        and health.is_armable
+                    ):
+                        return
+        except TimeoutError:
+            missing = []
+            if last is None:
+                missing.append("no health report at all")
+            else:
+                for name in ("is_local_position_ok", "is_home_position_ok", "is_armable"):
+                    if not getattr(last, name):
+                        missing.append(name.removeprefix("is_").removesuffix("_ok"))
+            raise PreflightError(
+                f"vehicle not ready after {timeout_s:.0f} s: {', '.join(missing)}"
+            ) from None
+
+    # -- commands --------------------------------------------------------------------
+    def _last_text(self, since: int) -> str:
+        texts = self._texts[since:]
+        return f" (autopilot: {texts[-1]!r})" if texts else ""
+
+    async def set_takeoff_altitude(self, altitude_m: float) -> None:
+        await self._action.set_takeoff_altitude(float(altitude_m))
+
+    async def arm(self) -> None:
+        from mavsdk.asyncio.plugins.action import ActionError
+
+        since = len(self._texts)
+        try:
+            await self._action.arm()
+        except ActionError as exc:
+            await asyncio.sleep(0.2)  # the STATUSTEXT with the reason follows the ACK
+            raise ArmingDenied(
+                f"arming denied: {exc.result.name}{self._last_text(since)}"
+            ) from None
+
+    async def takeoff(self) -> None:
+        from mavsdk.asyncio.plugins.action import ActionError
+
+        try:
+            await self._action.takeoff()
+        except ActionError as exc:
+            raise FlightError(f"takeoff refused: {exc.result.name}") from None
+
+    async def send_setpoint(self, setpoint: OffboardSetpoint) -> None:
+        from mavsdk.asyncio.plugins.offboard import PositionNedYaw, VelocityNedYaw
+
+        n, e, d = setpoint.position_ned_m
+        pos = PositionNedYaw(n, e, d, setpoint.yaw_deg)
+        with self._hold_lock:
+            self._hold_yaw_deg = setpoint.yaw_deg
+            self._hold_down_m = d
+        if setpoint.velocity_ned_m_s is None:
+            await self._offboard.set_position_ned(pos)
+        else:
+            vn, ve, vd = setpoint.velocity_ned_m_s
+            await self._offboard.set_position_velocity_ned(
+                pos, VelocityNedYaw(vn, ve, vd, setpoint.yaw_deg)
+            )
+
+    async def start_offboard(self) -> None:
+        from mavsdk.asyncio.plugins.offboard import OffboardError
+
+        since = len(self._texts)
+        try:
+            await self._offboard.start()
+        except OffboardError as exc:
+            raise OffboardRejected(
+                f"offboard rejected: {exc.result.name}{self._last_text(since)}"
+            ) from None
+
+    async def hold(self) -> None:
+        from mavsdk.asyncio.plugins.offboard import OffboardError
+
+        try:
+            await self._offboard.stop()  # DO_SET_MODE HOLD, stops the setpoint stream
+        except OffboardError:
+            await self._action.hold()
+
+    async def land(self) -> None:
+        await self._action.land()
+
+    async def return_to_launch(self) -> None:
+        await self._action.return_to_launch()
+
+    def emergency_hold(self) -> None:
+        from mavsdk.plugins.offboard import PositionNedYaw
+
+        tel = self._telemetry_plugin._plugin  # the native plugin behind the async wrapper
+        off = self._offboard._plugin
+        pv = tel.position_velocity_ned()
+        with self._hold_lock:
+            yaw, down = self._hold_yaw_deg, self._hold_down_m
+        p = pv.position
+        off.set_position_ned(
+            PositionNedYaw(p.north_m, p.east_m, p.down_m if down is None else down, yaw)
+        )

@@ -1,0 +1,283 @@
+"""``coaa-fly MISSION [--connect URL] [--sim] [--zenoh-config FILE] [--log-dir DIR]
+[--rate-hz N]``: fly a mission file on PX4 through MAVSDK offboard with COAA*.
+
+Exit codes: 0 mission complete; 2 bad input (mission file, options; nothing was sent to
+the vehicle); 130 / 143 stopped by SIGINT / SIGTERM; 1 any other abort.
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import contextlib
+import logging
+import math
+import signal
+import sys
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from coaa_offboard.app.autopilot import Autopilot, MavsdkAutopilot
+from coaa_offboard.app.executor import (
+    MAX_RATE_HZ,
+    BridgeScanSource,
+    Executor,
+    ExecutorConfig,
+    FlightResult,
+    PlannerLike,
+    Progress,
+    make_mission_planner,
+)
+from coaa_offboard.app.flightlog import FlightLog
+from coaa_offboard.errors import ConfigError
+from coaa_offboard.mission import load_mission
+from coaa_offboard.mission.schema import Mission
+
+DEFAULT_CONNECT = "udpin://127.0.0.1:14540"
+EXIT_OK, EXIT_FAILED, EXIT_USAGE = 0, 1, 2
+EXIT_SIGNAL = {"SIGINT": 130, "SIGTERM": 143}
+
+_log = logging.getLogger("coaa_offboard.app")
+
+
+@dataclass(frozen=True)
+class FlyOptions:
+    """The command line, validated."""
+
+    connect_url: str = DEFAULT_CONNECT
+    sim: bool = False
+    zenoh_config: Path | None = None
+    log_dir: Path | None = None
+    rate_hz: float = 20.0
+    progress: bool = True
+    sim_ready_after_s: float = 2.0
+    overrides: dict[str, Any] = field(default_factory=dict)
+    """ExecutorConfig fields to override (tests)."""
+
+
+@dataclass
+class FlightOutcome:
+    result: FlightResult
+    summary: dict[str, Any]
+    paths: dict[str, Path]
+    exit_code: int
+
+
+def executor_config(mission: Mission, opts: FlyOptions, connect_url: str) -> ExecutorConfig:
+    fs = mission.failsafe
+    kwargs: dict[str, Any] = {
+        "altitude_m": mission.altitude_m,
+        "rate_hz": opts.rate_hz,
+        "end_action": mission.end_action,
+        "stop_action": "land" if fs.on_signal == "land" else "hold",
+        "sensor_loss_action": fs.on_sensor_loss,
+        "sensor_hold_s": mission.sensor.staleness_hold_s,
+        "sensor_abort_s": mission.sensor.staleness_abort_s,
+        "connect_url": connect_url,
+    }
+    kwargs.update(opts.overrides)
+    return ExecutorConfig(**kwargs)
+
+
+def _progress_text(p: Progress) -> str:
+    dist = "-" if math.isnan(p.distance_to_go_m) else f"{p.distance_to_go_m:6.1f} m"
+    hold = f"  HOLD({p.holding})" if p.holding else ""
+    return (
+        f"[{p.state.value}] wp {p.waypoint_index}/{p.waypoints_total}  to go {dist}  "
+        f"speed {p.speed_m_s:4.1f} m/s  planner {p.planner_mode}  stuck {p.stuck_events}  "
+        f"setpoints {p.setpoint_rate_hz:4.1f} Hz{hold}"
+    )
+
+
+async def _show_progress(executor: Executor) -> None:
+    from rich.console import Console
+    from rich.live import Live
+    from rich.text import Text
+
+    console = Console(stderr=True)
+    with Live(Text(""), console=console, refresh_per_second=4, transient=False) as live:
+        while True:
+            live.update(Text(_progress_text(executor.progress)))
+            await asyncio.sleep(0.25)
+
+
+async def run_flight(
+    mission: Mission,
+    opts: FlyOptions,
+    *,
+    sim_stack: Any = None,
+    autopilot: Autopilot | None = None,
+    wrap_planner: Callable[[PlannerLike], PlannerLike] | None = None,
+    on_executor: Callable[[Executor], None] | None = None,
+) -> FlightOutcome:
+    """Fly ``mission``; with ``sim_stack`` (a started :class:`SimStack`) against it."""
+    from coaa_offboard.zenoh_io.bridge import ScanBridge
+    from coaa_offboard.zenoh_io.config import ZenohSettings, open_session
+
+    log_dir = opts.log_dir or Path("flights") / f"{mission.name}-{time.strftime('%Y%m%d-%H%M%S')}"
+    if sim_stack is not None:
+        connect_url = sim_stack.connect_url
+        settings = ZenohSettings(connect=(sim_stack.zenoh_endpoint,))
+        origin = None
+        if mission.frame == "geodetic":
+            origin = mission.sim_home
+    else:
+        connect_url = opts.connect_url
+        settings = ZenohSettings(config_file=opts.zenoh_config)
+        origin = None
+    config = executor_config(mission, opts, connect_url)
+    planner: PlannerLike = make_mission_planner(mission, opts.rate_hz, origin=origin)
+    if wrap_planner is not None:
+        planner = wrap_planner(planner)
+    flight_log = FlightLog(log_dir)
+    session = open_session(settings)
+    with session, ScanBridge(session, mission.sensor.vehicle_id) as bridge:
+        if bridge.key_expr != mission.sensor.key:
+            raise ConfigError(
+                f"mission {mission.name!r}: sensor.zenoh_key: expected the project's scan key "
+                f"{bridge.key_expr!r} form, got {mission.sensor.key!r}"
+            )
+        executor = Executor(
+            autopilot if autopilot is not None else MavsdkAutopilot(),
+            planner,
+            BridgeScanSource(bridge),
+            config,
+            recorder=flight_log,
+        )
+        if on_executor is not None:
+            on_executor(executor)
+        loop = asyncio.get_running_loop()
+        installed: list[signal.Signals] = []
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            with contextlib.suppress(NotImplementedError, RuntimeError, ValueError):
+                loop.add_signal_handler(sig, executor.request_stop, sig.name)
+                installed.append(sig)
+        try:
+            async with asyncio.TaskGroup() as tg:
+                shower = tg.create_task(_show_progress(executor)) if opts.progress else None
+                try:
+                    result = await executor.run()
+                finally:
+                    if shower is not None:
+                        shower.cancel()
+        finally:
+            for sig in installed:
+                loop.remove_signal_handler(sig)
+            with contextlib.suppress(Exception):
+                await executor.autopilot.close()
+    extra: dict[str, Any] = {"mission": mission.name, "rate_hz": opts.rate_hz}
+    if sim_stack is not None:
+        truth = sim_stack.truth()
+        extra["collisions"] = truth.collisions
+        extra["min_clearance_m"] = (
+            round(truth.min_clearance_m, 3) if math.isfinite(truth.min_clearance_m) else None
+        )
+        extra["world"] = sim_stack.world.name
+    summary = flight_log.summary(result, executor.send_times_s, extra)
+    waypoints = [(w.north_m, w.east_m) for w in planner.mission]
+    paths = flight_log.write_outputs(summary, planner.grid, waypoints)
+    if result.ok:
+        code = EXIT_OK
+    elif result.exit_reason == "interrupted":
+        code = EXIT_SIGNAL.get(str(executor._stop_reason), EXIT_FAILED)
+    else:
+        code = EXIT_FAILED
+    return FlightOutcome(result, summary, paths, code)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    ap = argparse.ArgumentParser(
+        prog="coaa-fly",
+        description="Fly a mission file on PX4 through MAVSDK offboard with the COAA* planner.",
+    )
+    ap.add_argument("mission", help="mission file (.yaml, .yml or QGroundControl .plan)")
+    ap.add_argument(
+        "--connect",
+        default=DEFAULT_CONNECT,
+        metavar="URL",
+        help="MAVSDK connection URL (default: %(default)s, PX4 SITL's offboard link)",
+    )
+    ap.add_argument(
+        "--sim",
+        action="store_true",
+        help="start the mock PX4 and the simulated rangefinder (world from the mission)",
+    )
+    ap.add_argument("--zenoh-config", type=Path, metavar="FILE", help="Zenoh JSON5 config")
+    ap.add_argument("--log-dir", type=Path, metavar="DIR", help="where logs and summary go")
+    ap.add_argument(
+        "--rate-hz", type=float, default=20.0, help="control loop rate, 1-50 (default 20)"
+    )
+    ap.add_argument("--no-progress", action="store_true", help="no live progress line")
+    return ap
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        mission = load_mission(args.mission)
+        if not 1.0 <= args.rate_hz <= MAX_RATE_HZ:
+            raise ConfigError(f"--rate-hz: expected 1-{MAX_RATE_HZ:.0f}, got {args.rate_hz:g}")
+        if args.zenoh_config is not None and not args.zenoh_config.is_file():
+            raise ConfigError(f"{args.zenoh_config}: Zenoh config file not found")
+        if args.sim and mission.sim is None:
+            raise ConfigError(f"{args.mission}: sim: --sim needs a sim section with the world")
+    except ConfigError as exc:
+        print(f"coaa-fly: {exc}", file=sys.stderr)
+        return EXIT_USAGE
+    opts = FlyOptions(
+        connect_url=args.connect,
+        sim=args.sim,
+        zenoh_config=args.zenoh_config,
+        log_dir=args.log_dir,
+        rate_hz=args.rate_hz,
+        progress=not args.no_progress,
+    )
+    log_dir = opts.log_dir or Path("flights") / f"{mission.name}-{time.strftime('%Y%m%d-%H%M%S')}"
+    opts = FlyOptions(**{**opts.__dict__, "log_dir": log_dir})
+    log_dir.mkdir(parents=True, exist_ok=True)
+    logging.basicConfig(
+        filename=str(log_dir / "debug.log"),
+        level=logging.INFO,
+        format="%(asctime)s %(levelname)s %(name)s: %(message)s",
+    )
+    try:
+        if opts.sim:
+            from coaa_offboard.app.sim_stack import SimStack
+
+            with SimStack(mission, ready_after_s=opts.sim_ready_after_s) as stack:
+                print(
+                    f"coaa-fly: --sim: mock PX4 -> {stack.connect_url}, scans of world "
+                    f"{stack.world.name!r} on Zenoh {stack.zenoh_endpoint}",
+                    file=sys.stderr,
+                )
+                outcome = asyncio.run(run_flight(mission, opts, sim_stack=stack))
+        else:
+            outcome = asyncio.run(run_flight(mission, opts))
+    except ConfigError as exc:
+        print(f"coaa-fly: {exc}", file=sys.stderr)
+        return EXIT_USAGE
+    r = outcome.result
+    s = outcome.summary
+    iv = s["setpoint_interval"]
+    print(
+        f"coaa-fly: {r.message}\n"
+        f"  exit_reason {r.exit_reason}, waypoints {r.waypoints_reached}/{r.waypoints_total}, "
+        f"flight {s['flight_time_s']} s, distance {s['distance_m']} m, A* {s['astar_calls']}, "
+        f"stuck {s['stuck_events']}, setpoint interval p50 {iv['p50_ms']} ms "
+        f"p99 {iv['p99_ms']} ms max {iv['max_ms']} ms"
+        + (
+            f", collisions {s['collisions']}, min clearance {s['min_clearance_m']} m"
+            if "collisions" in s
+            else ""
+        )
+        + f"\n  summary: {outcome.paths['summary']}",
+        file=sys.stderr if not r.ok else sys.stdout,
+    )
+    return outcome.exit_code
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

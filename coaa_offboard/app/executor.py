@@ -1,0 +1,838 @@
+"""The flight executor: an explicit state machine from connection to landing.
+
+::
+
+    CONNECT -> PREFLIGHT -> ARM -> TAKEOFF -> FIRST_SETPOINT -> OFFBOARD_START -> FOLLOW
+            -> END_ACTION -> WAIT_LANDED -> DONE
+    (any failure)                                                          -> ABORT
+
+Each state has a timeout and a typed error (:mod:`coaa_offboard.errors`). FOLLOW runs the
+COAA* loop at a fixed rate (20 Hz default, up to 50):
+
+1. telemetry (latest-value snapshot), link and mode checks, pending stop request;
+2. the newest scan; no scan for ``sensor_hold_s`` -> position hold, for
+   ``sensor_abort_s`` -> HOLD and abort;
+3. ``planner.step`` on a dedicated planner thread with a deadline: a planner that overruns
+   it (hangs) gets a position hold from the loop while the loop keeps running, and an
+   abort after ``planner_stall_abort_s``;
+4. the command, shaped into an anchored position + velocity setpoint
+   (:mod:`.setpoints`), is sent and the watchdog fed (:mod:`.watchdog` holds the vehicle
+   from its own thread if the whole loop freezes);
+5. A* replans requested by the planner are solved in a thread pool and handed back to the
+   planner thread before its next step.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import concurrent.futures
+import enum
+import logging
+import math
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Literal, Protocol
+
+import numpy as np
+
+from coaa_offboard.app.autopilot import Autopilot, Mode, Telemetry
+from coaa_offboard.app.setpoints import (
+    OffboardSetpoint,
+    ShapingParams,
+    hold_setpoint,
+    velocity_setpoint,
+)
+from coaa_offboard.app.watchdog import CommandWatchdog
+from coaa_offboard.core.grid import OccupancyGrid
+from coaa_offboard.core.gridspec import GridSpec
+from coaa_offboard.core.planner import (
+    CoaaPlanner,
+    PlannerMode,
+    PlannerOutput,
+    PlanResult,
+    ReplanRequest,
+    VehicleState2D,
+    Waypoint,
+)
+from coaa_offboard.core.scan import Scan
+from coaa_offboard.errors import (
+    ArmingDenied,
+    ConnectionTimeout,
+    FlightError,
+    LinkLost,
+    ModeTakenAway,
+    OffboardRejected,
+    PreflightError,
+    SensorError,
+)
+from coaa_offboard.mission.schema import Mission
+
+_log = logging.getLogger(__name__)
+
+Action = Literal["hold", "land", "rtl"]
+MAX_RATE_HZ = 50.0
+
+
+class State(enum.Enum):
+    CONNECT = "connect"
+    PREFLIGHT = "preflight"
+    ARM = "arm"
+    TAKEOFF = "takeoff"
+    FIRST_SETPOINT = "first_setpoint"
+    OFFBOARD_START = "offboard_start"
+    FOLLOW = "follow"
+    END_ACTION = "end_action"
+    WAIT_LANDED = "wait_landed"
+    DONE = "done"
+    ABORT = "abort"
+
+
+class SensorLost(SensorError):
+    """No scan for ``sensor_abort_s``."""
+
+
+class PlannerStalled(FlightError):
+    """The planner did not return for ``planner_stall_abort_s``."""
+
+
+class LoopFrozen(FlightError):
+    """The control loop itself froze (the watchdog held the vehicle)."""
+
+
+class Interrupted(FlightError):
+    """SIGINT / SIGTERM (or a stop request) during the flight."""
+
+
+class StepTimeout(FlightError):
+    """A state of the machine did not finish within its timeout."""
+
+
+EXIT_REASONS: dict[type[BaseException], str] = {
+    ConnectionTimeout: "connection_timeout",
+    PreflightError: "preflight_failed",
+    ArmingDenied: "arming_denied",
+    OffboardRejected: "offboard_rejected",
+    ModeTakenAway: "mode_taken_away",
+    LinkLost: "link_lost",
+    SensorLost: "sensor_lost",
+    SensorError: "sensor_error",
+    PlannerStalled: "planner_stalled",
+    LoopFrozen: "loop_frozen",
+    Interrupted: "interrupted",
+    StepTimeout: "timeout",
+}
+
+
+def exit_reason_of(exc: BaseException) -> str:
+    for cls in type(exc).__mro__:
+        if cls in EXIT_REASONS:
+            return EXIT_REASONS[cls]
+    return "error"
+
+
+class Clock(Protocol):
+    def now(self) -> float: ...
+
+    async def sleep(self, seconds: float) -> None: ...
+
+
+class MonotonicClock:
+    """The real clock: ``time.monotonic`` and ``asyncio.sleep``."""
+
+    def now(self) -> float:
+        return time.monotonic()
+
+    async def sleep(self, seconds: float) -> None:
+        await asyncio.sleep(seconds)
+
+
+@dataclass(frozen=True)
+class ScanReading:
+    scan: Scan
+    seq: int
+    received_s: float
+
+
+class ScanSource(Protocol):
+    def latest(self) -> ScanReading | None:
+        """The newest scan (not consumed), or None before the first."""
+
+
+class BridgeScanSource:
+    """:class:`ScanSource` over :class:`coaa_offboard.zenoh_io.bridge.ScanBridge`."""
+
+    def __init__(self, bridge: Any) -> None:
+        self._bridge = bridge
+
+    def latest(self) -> ScanReading | None:
+        sample = self._bridge.latest()
+        if sample is None:
+            return None
+        return ScanReading(sample.scan, sample.seq, sample.received_s)
+
+
+class PlannerLike(Protocol):
+    grid: OccupancyGrid
+    mission: list[Waypoint]
+    mission_index: int
+    mode: PlannerMode
+
+    @property
+    def done(self) -> bool: ...
+
+    def step(self, state: VehicleState2D, scan: Scan | None, now_s: float) -> PlannerOutput: ...
+
+    def accept_plan(self, plan: PlanResult) -> None: ...
+
+
+class FlightRecorder(Protocol):
+    """Where the executor reports what happens (see :mod:`.flightlog`)."""
+
+    def event(self, now_s: float, name: str, **fields: Any) -> None: ...
+
+    def state(self, now_s: float, state: State) -> None: ...
+
+    def telemetry(self, now_s: float, tel: Telemetry) -> None: ...
+
+    def command(self, now_s: float, setpoint: OffboardSetpoint, fresh: bool) -> None: ...
+
+    def planner(self, now_s: float, out: PlannerOutput) -> None: ...
+
+
+class NullRecorder:
+    def event(self, now_s: float, name: str, **fields: Any) -> None:
+        _log.info("%s %s", name, fields)
+
+    def state(self, now_s: float, state: State) -> None:
+        pass
+
+    def telemetry(self, now_s: float, tel: Telemetry) -> None:
+        pass
+
+    def command(self, now_s: float, setpoint: OffboardSetpoint, fresh: bool) -> None:
+        pass
+
+    def planner(self, now_s: float, out: PlannerOutput) -> None:
+        pass
+
+
+@dataclass(frozen=True)
+class ExecutorConfig:
+    """Settings of one flight (units in the names; built by the CLI).
+
+    Parameters
+    ----------
+    altitude_m
+        Flight altitude above the take-off point [m].
+    rate_hz
+        Control loop rate [Hz], at most 50.
+    end_action
+        What to do at the last waypoint.
+    stop_action
+        On SIGINT/SIGTERM: ``hold`` or ``land`` (after a position hold).
+    sensor_loss_action
+        After ``sensor_abort_s`` without scans.
+    watchdog_deadline_s
+        Longest gap between fresh commands before the watchdog thread holds [s].
+    planner_deadline_s
+        Longest a planner step may take before the loop holds position [s].
+    planner_stall_abort_s
+        Abort when the planner has not returned for this long [s].
+    freeze_abort_s
+        Abort when the loop was frozen for this long (the watchdog held meanwhile) [s].
+    link_timeout_s
+        No telemetry for this long means the link is lost [s].
+    """
+
+    altitude_m: float
+    rate_hz: float = 20.0
+    end_action: Action = "land"
+    stop_action: Literal["hold", "land"] = "hold"
+    sensor_loss_action: Action = "hold"
+    sensor_hold_s: float = 0.5
+    sensor_abort_s: float = 5.0
+    connect_url: str = "udpin://127.0.0.1:14540"
+    connect_timeout_s: float = 20.0
+    health_timeout_s: float = 60.0
+    first_scan_timeout_s: float = 15.0
+    arm_timeout_s: float = 10.0
+    takeoff_timeout_s: float = 60.0
+    offboard_timeout_s: float = 5.0
+    offboard_confirm_s: float = 3.0
+    follow_timeout_s: float = 1800.0
+    land_timeout_s: float = 120.0
+    watchdog_deadline_s: float = 0.15
+    planner_deadline_s: float = 0.1
+    planner_stall_abort_s: float = 2.0
+    freeze_abort_s: float = 1.0
+    link_timeout_s: float = 1.5
+    shaping: ShapingParams = field(default_factory=ShapingParams)
+
+    def __post_init__(self) -> None:
+        if not 1.0 <= self.rate_hz <= MAX_RATE_HZ:
+            raise ValueError(f"rate_hz must be 1-{MAX_RATE_HZ:.0f}, got {self.rate_hz}")
+        if self.watchdog_deadline_s < 2.0 / self.rate_hz:
+            raise ValueError(
+                f"watchdog_deadline_s ({self.watchdog_deadline_s}) must be at least two "
+                f"control periods ({2.0 / self.rate_hz:.3f} s)"
+            )
+
+    @property
+    def period_s(self) -> float:
+        return 1.0 / self.rate_hz
+
+
+@dataclass
+class Progress:
+    """What the live progress line shows (updated every tick)."""
+
+    state: State = State.CONNECT
+    waypoint_index: int = 0
+    waypoints_total: int = 0
+    distance_to_go_m: float = math.nan
+    speed_m_s: float = 0.0
+    planner_mode: str = "-"
+    stuck_events: int = 0
+    setpoint_rate_hz: float = 0.0
+    holding: str = ""
+
+
+@dataclass
+class FlightResult:
+    """How the flight ended."""
+
+    exit_reason: str
+    message: str
+    final_state: State
+    waypoints_reached: int
+    waypoints_total: int
+    flight_time_s: float
+    astar_calls: int
+    stuck_events: int
+    watchdog_trips: int
+    ok: bool
+
+
+def mission_waypoints(mission: Mission, origin: Any = None) -> list[Waypoint]:
+    """The mission's waypoints as the planner takes them (local NED)."""
+    return [
+        Waypoint(w.north_m, w.east_m, w.acceptance_radius_m, w.hold_s)
+        for w in mission.resolved_waypoints(origin)
+    ]
+
+
+def mission_grid_spec(
+    waypoints: Sequence[Waypoint], resolution_m: float, margin_m: float
+) -> GridSpec:
+    """The learned map: the box around take-off and waypoints plus a margin."""
+    n = [0.0, *(w.north_m for w in waypoints)]
+    e = [0.0, *(w.east_m for w in waypoints)]
+    return GridSpec.covering(
+        min(n) - margin_m, max(n) + margin_m, min(e) - margin_m, max(e) + margin_m, resolution_m
+    )
+
+
+def make_mission_planner(
+    mission: Mission,
+    rate_hz: float,
+    *,
+    origin: Any = None,
+    prior_map: Path | None = None,
+    vehicle_radius_m: float = 0.4,
+) -> CoaaPlanner:
+    """COAA* for ``mission`` at ``rate_hz``, A* solved by the caller (``inline_replan=False``)."""
+    params = mission.core_params(rate_hz)
+    waypoints = mission_waypoints(mission, origin)
+    margin = params.r_obs_m + 15.0
+    grid = OccupancyGrid(mission_grid_spec(waypoints, mission.planner.map_resolution_m, margin))
+    prior = prior_map if prior_map is not None else mission.prior_map
+    if prior is not None:
+        grid.load_prior(prior)
+    inflation = vehicle_radius_m + 0.5 * grid.spec.resolution_m
+    return CoaaPlanner(params, grid, waypoints, inline_replan=False, inflation_m=inflation)
+
+
+class Executor:
+    """Fly one mission.
+
+    Parameters
+    ----------
+    autopilot
+        The vehicle.
+    planner
+        COAA* (or anything with its ``step``/``accept_plan``).
+    scans
+        Scan source (the Zenoh bridge in the app).
+    config
+        Settings.
+    clock
+        Time for the loop, the planner and staleness (a fake one in unit tests).
+    recorder
+        Flight log sink.
+    watchdog
+        Build the command watchdog thread (default: yes).
+    """
+
+    def __init__(
+        self,
+        autopilot: Autopilot,
+        planner: PlannerLike,
+        scans: ScanSource,
+        config: ExecutorConfig,
+        *,
+        clock: Clock | None = None,
+        recorder: FlightRecorder | None = None,
+        watchdog: bool = True,
+        watchdog_clock: Callable[[], float] = time.monotonic,
+    ) -> None:
+        self.autopilot = autopilot
+        self.planner = planner
+        self.scans = scans
+        self.config = config
+        self.clock: Clock = clock if clock is not None else MonotonicClock()
+        self.recorder: FlightRecorder = recorder if recorder is not None else NullRecorder()
+        self.watchdog: CommandWatchdog | None = (
+            CommandWatchdog(config.watchdog_deadline_s, self._watchdog_hold, clock=watchdog_clock)
+            if watchdog
+            else None
+        )
+        self.state = State.CONNECT
+        self.progress = Progress(waypoints_total=len(planner.mission))
+        self._stop_reason: str | None = None
+        self._stop_event = asyncio.Event()
+        self._planner_pool = concurrent.futures.ThreadPoolExecutor(1, "coaa-planner")
+        self._astar_pool = concurrent.futures.ThreadPoolExecutor(1, "coaa-astar")
+        self._plans: list[PlanResult] = []
+        self._tasks: list[asyncio.Task[None]] = []
+        self._yaw_deg = 0.0
+        self._down_m = -config.altitude_m
+        self._hold_point: tuple[float, float] | None = None
+        self._holding_why = ""
+        self._start_s: float | None = None
+        self._end_s: float | None = None
+        self._send_times: list[float] = []
+        self._texts_seen = 0
+        self._last_out: PlannerOutput | None = None
+        self.stuck_events = 0
+        self.astar_calls = 0
+
+    # ------------------------------------------------------------------ public
+    def request_stop(self, reason: str = "stop requested") -> None:
+        """Ask the flight to stop (signal handlers call this); safe from the loop only."""
+        if self._stop_reason is None:
+            self._stop_reason = reason
+        self._stop_event.set()
+
+    @property
+    def send_times_s(self) -> list[float]:
+        """Clock times of every fresh command sent in FOLLOW [s]."""
+        return list(self._send_times)
+
+    async def run(self) -> FlightResult:
+        """Fly; returns how it ended (never raises a FlightError)."""
+        if self.watchdog is not None:
+            self.watchdog.start()
+        error: BaseException | None = None
+        try:
+            async with asyncio.TaskGroup() as tg:
+                try:
+                    await self._fly(tg)
+                finally:
+                    for task in self._tasks:  # telemetry and replans end with the flight
+                        task.cancel()
+        except* (FlightError, SensorError) as group:
+            error = group.exceptions[0]
+        finally:
+            if self.watchdog is not None:
+                self.watchdog.disarm()
+                self.watchdog.stop()
+            self._planner_pool.shutdown(wait=False, cancel_futures=True)
+            self._astar_pool.shutdown(wait=False, cancel_futures=True)
+        return self._result(error)
+
+    # ------------------------------------------------------------------ states
+    def _enter(self, state: State) -> None:
+        self.state = state
+        self.progress.state = state
+        self.recorder.state(self.clock.now(), state)
+        _log.info("state %s", state.value)
+
+    async def _fly(self, tg: asyncio.TaskGroup) -> None:
+        cfg = self.config
+        self._enter(State.CONNECT)
+        async with self._step_timeout(cfg.connect_timeout_s + 5.0, "connect"):
+            await self.autopilot.connect(cfg.connect_url, cfg.connect_timeout_s)
+        self._tasks.append(tg.create_task(self.autopilot.run_telemetry(), name="telemetry"))
+
+        self._enter(State.PREFLIGHT)
+        await self.autopilot.wait_healthy(cfg.health_timeout_s)
+        await self._wait_first_scan()
+
+        self._enter(State.ARM)
+        async with self._step_timeout(cfg.arm_timeout_s, "arm"):
+            await self.autopilot.set_takeoff_altitude(cfg.altitude_m)
+            self._texts_seen = len(self.autopilot.statustexts_since(0))
+            await self.autopilot.arm()
+
+        self._enter(State.TAKEOFF)
+        self._start_s = self.clock.now()
+        async with self._step_timeout(cfg.takeoff_timeout_s, "take-off"):
+            await self.autopilot.takeoff()
+            await self._wait_until(
+                lambda t: -t.position_ned_m[2] >= 0.9 * cfg.altitude_m, "take-off altitude"
+            )
+
+        self._enter(State.FIRST_SETPOINT)
+        tel = self.autopilot.telemetry()
+        self._yaw_deg = tel.yaw_deg
+        n, e, _ = tel.position_ned_m
+        self._hold_point = (n, e)
+        await self.autopilot.send_setpoint(hold_setpoint(n, e, self._down_m, self._yaw_deg))
+
+        self._enter(State.OFFBOARD_START)
+        texts_before = len(self.autopilot.statustexts_since(0))
+        async with self._step_timeout(cfg.offboard_timeout_s, "offboard start"):
+            await self.autopilot.start_offboard()
+        await self._confirm_offboard(texts_before)
+
+        self._enter(State.FOLLOW)
+        async with self._step_timeout(cfg.follow_timeout_s, "mission"):
+            await self._follow(tg)
+
+        self._enter(State.END_ACTION)
+        await self._end_action(cfg.end_action)
+        self._enter(State.DONE)
+
+    async def _end_action(self, action: Action) -> None:
+        cfg = self.config
+        if self.watchdog is not None:
+            self.watchdog.disarm()
+        if action == "hold":
+            await self.autopilot.hold()
+            return
+        if action == "land":
+            await self.autopilot.land()
+        else:
+            await self.autopilot.return_to_launch()
+        self._enter(State.WAIT_LANDED)
+        async with self._step_timeout(cfg.land_timeout_s, "landing"):
+            await self._wait_until(lambda t: t.landed and not t.armed, "landed and disarmed")
+        self._end_s = self.clock.now()
+
+    # ------------------------------------------------------------------ helpers
+    def _step_timeout(self, seconds: float, what: str) -> _Timeout:
+        return _Timeout(seconds, f"{what} did not finish within {seconds:.0f} s", self.state)
+
+    async def _wait_until(self, predicate: Callable[[Telemetry], bool], what: str) -> None:
+        """Poll telemetry until ``predicate``; the caller bounds it with a timeout."""
+        while not predicate(self.autopilot.telemetry()):
+            if self._stop_event.is_set():
+                raise Interrupted(f"{self._stop_reason} while waiting for {what}")
+            await self.clock.sleep(0.05)
+
+    async def _wait_first_scan(self) -> None:
+        cfg = self.config
+        deadline = self.clock.now() + cfg.first_scan_timeout_s
+        while self.scans.latest() is None:
+            if self.clock.now() > deadline:
+                raise SensorError(
+                    f"no scan arrived within {cfg.first_scan_timeout_s:.0f} s; is the "
+                    "rangefinder publishing on the mission's sensor key?"
+                )
+            await self.clock.sleep(0.05)
+
+    async def _confirm_offboard(self, texts_before: int) -> None:
+        """MAVSDK takes PX4's first (ACCEPTED) ACK; the commander's refusal comes as a second
+        ACK and a STATUSTEXT, and the heartbeat shows the real mode up to 1 s later."""
+        deadline = self.clock.now() + self.config.offboard_confirm_s
+        while True:
+            for text in self.autopilot.statustexts_since(texts_before):
+                if "offboard" in text.lower() and "not available" in text.lower():
+                    raise OffboardRejected(f"offboard rejected by the autopilot: {text!r}")
+            if self.autopilot.telemetry().mode is Mode.OFFBOARD:
+                return
+            if self.clock.now() > deadline:
+                mode = self.autopilot.telemetry().mode.value
+                raise OffboardRejected(
+                    f"the vehicle did not enter OFFBOARD within "
+                    f"{self.config.offboard_confirm_s:.0f} s (mode {mode})"
+                )
+            await self.clock.sleep(0.05)
+
+    def _watchdog_hold(self) -> None:
+        """Watchdog thread: the loop missed its deadline."""
+        self.autopilot.emergency_hold()
+
+    # ------------------------------------------------------------------ FOLLOW
+    async def _send(self, sp: OffboardSetpoint) -> None:
+        await self.autopilot.send_setpoint(sp)
+        now = self.clock.now()
+        if self.watchdog is not None:
+            self.watchdog.feed()
+        self._send_times.append(now)
+        self.recorder.command(now, sp, True)
+        if len(self._send_times) >= 2:
+            window = self._send_times[-min(len(self._send_times), 20) :]
+            span = window[-1] - window[0]
+            self.progress.setpoint_rate_hz = (len(window) - 1) / span if span > 0 else 0.0
+
+    def _hold_here(self, tel: Telemetry, why: str) -> OffboardSetpoint:
+        if self._hold_point is None:
+            self._hold_point = (tel.position_ned_m[0], tel.position_ned_m[1])
+        self._holding_why = why
+        self.progress.holding = why
+        n, e = self._hold_point
+        return hold_setpoint(n, e, self._down_m, self._yaw_deg)
+
+    def _release_hold(self) -> None:
+        self._hold_point = None
+        self._holding_why = ""
+        self.progress.holding = ""
+
+    def _step_planner(
+        self, plans: list[PlanResult], state: VehicleState2D, scan: Scan | None, now: float
+    ) -> PlannerOutput:
+        """Runs on the planner thread: hand in finished replans, then one step."""
+        for plan in plans:
+            self.planner.accept_plan(plan)
+        return self.planner.step(state, scan, now)
+
+    async def _solve(self, request: ReplanRequest) -> None:
+        loop = asyncio.get_running_loop()
+        t0 = self.clock.now()
+        result = await loop.run_in_executor(self._astar_pool, request.solve)
+        self._plans.append(result)
+        self.recorder.event(
+            self.clock.now(),
+            "astar",
+            reason=request.reason,
+            status=result.astar.status.name,
+            expansions=int(result.astar.expansions),
+            solve_s=round(self.clock.now() - t0, 4),
+            waypoints=len(result.waypoints_ne_m),
+        )
+
+    async def _follow(self, tg: asyncio.TaskGroup) -> None:
+        cfg = self.config
+        loop = asyncio.get_running_loop()
+        period = cfg.period_s
+        if self.watchdog is not None:
+            self.watchdog.arm()
+        last_seq = 0
+        pending: asyncio.Future[PlannerOutput] | None = None
+        pending_since = 0.0
+        next_t = self.clock.now()
+        while True:
+            next_t += period
+            delay = next_t - self.clock.now()
+            if delay < -period:
+                next_t = self.clock.now()  # fell behind: do not burst to catch up
+            await self.clock.sleep(max(delay, 0.0))
+            now = self.clock.now()
+            tel = self.autopilot.telemetry()
+            self.recorder.telemetry(now, tel)
+            self._update_progress(tel)
+
+            if self.watchdog is not None:
+                trip = self.watchdog.take_trip()
+                if trip is not None:
+                    self.recorder.event(
+                        now,
+                        "watchdog_hold",
+                        frozen_s=round(trip.frozen_s, 3),
+                        last_fresh_s=trip.last_fresh_s,
+                        tripped_s=trip.tripped_s,
+                    )
+                    if trip.frozen_s >= cfg.freeze_abort_s:
+                        await self._abort_hold(
+                            tel,
+                            LoopFrozen(
+                                f"the control loop froze for {trip.frozen_s:.2f} s; the "
+                                "watchdog held position, switching to HOLD"
+                            ),
+                        )
+            if self._stop_event.is_set():
+                await self._stop_flight(tel)
+            self._check_link_and_mode(tel, now)
+
+            reading = self.scans.latest()
+            age = math.inf if reading is None else now - reading.received_s
+            if age >= cfg.sensor_abort_s:
+                await self._abort_hold(
+                    tel,
+                    SensorLost(
+                        f"no scan for {age:.1f} s (limit {cfg.sensor_abort_s:.1f} s): "
+                        f"aborting, action {cfg.sensor_loss_action}"
+                    ),
+                    cfg.sensor_loss_action,
+                )
+            if age >= cfg.sensor_hold_s:
+                if self._holding_why != "sensor":
+                    self.recorder.event(now, "sensor_stale_hold", age_s=round(age, 3))
+                await self._send(self._hold_here(tel, "sensor"))
+                continue
+
+            if pending is None:
+                scan = None
+                if reading is not None and reading.seq != last_seq:
+                    last_seq = reading.seq
+                    scan = reading.scan
+                state = VehicleState2D(
+                    np.array(tel.position_ned_m[:2], dtype=np.float64),
+                    np.array(tel.velocity_ned_m_s[:2], dtype=np.float64),
+                    math.radians(tel.yaw_deg),
+                )
+                plans, self._plans = self._plans, []
+                pending = loop.run_in_executor(
+                    self._planner_pool, self._step_planner, plans, state, scan, now
+                )
+                pending_since = now
+            done, _ = await asyncio.wait({pending}, timeout=cfg.planner_deadline_s)
+            if not done:
+                stalled = self.clock.now() - pending_since
+                if self._holding_why != "planner":
+                    self.recorder.event(now, "planner_overrun_hold", waited_s=round(stalled, 3))
+                if stalled >= cfg.planner_stall_abort_s:
+                    await self._abort_hold(
+                        tel,
+                        PlannerStalled(
+                            f"the planner has not returned for {stalled:.1f} s; "
+                            "holding position, switching to HOLD"
+                        ),
+                    )
+                await self._send(self._hold_here(tel, "planner"))
+                continue
+            out = pending.result()
+            pending = None
+            self._last_out = out
+            self.recorder.planner(now, out)
+            self.astar_calls = out.status.astar_calls
+            if out.status.events:
+                for ev in out.status.events:
+                    self.recorder.event(now, "planner", what=ev)
+                self.stuck_events += sum(1 for ev in out.status.events if ev == "stuck")
+            if out.replan is not None:
+                self._tasks.append(tg.create_task(self._solve(out.replan), name="astar"))
+            if self.planner.done:
+                await self._send(self._hold_here(tel, "done"))
+                return
+            if out.hold_position:
+                sp = self._hold_here(tel, out.status.mode.value)
+            else:
+                self._release_hold()
+                sp = velocity_setpoint(
+                    np.array(tel.position_ned_m[:2]),
+                    out.velocity_ne_m_s,
+                    self._down_m,
+                    self._yaw_deg,
+                    cfg.shaping,
+                )
+            await self._send(sp)
+
+    def _check_link_and_mode(self, tel: Telemetry, now: float) -> None:
+        if tel.updated_s is None or now - tel.updated_s > self.config.link_timeout_s:
+            age = math.inf if tel.updated_s is None else now - tel.updated_s
+            raise LinkLost(
+                f"no telemetry for {age:.1f} s: MAVLink link lost; PX4's own failsafe "
+                "(offboard loss -> RTL) is in charge"
+            )
+        if tel.mode is not Mode.OFFBOARD:
+            if self.watchdog is not None:
+                self.watchdog.disarm()
+            raise ModeTakenAway(
+                f"the vehicle left OFFBOARD (now {tel.mode.value.upper()}), by the pilot or a "
+                "failsafe; not fighting it: no more commands"
+            )
+
+    async def _abort_hold(
+        self, tel: Telemetry, error: FlightError | SensorError, action: Action = "hold"
+    ) -> None:
+        """Hold position, then the failsafe action, then raise ``error``."""
+        self._hold_point = None
+        await self._send(self._hold_here(tel, "abort"))
+        await self._switch(action)
+        raise error
+
+    async def _switch(self, action: Action) -> None:
+        if self.watchdog is not None:
+            self.watchdog.disarm()
+        try:
+            async with asyncio.timeout(3.0):
+                if action == "hold":
+                    await self.autopilot.hold()
+                elif action == "land":
+                    await self.autopilot.land()
+                else:
+                    await self.autopilot.return_to_launch()
+        except (TimeoutError, Exception) as exc:  # the error being raised matters more
+            _log.warning("failsafe action %s failed: %s", action, exc)
+
+    async def _stop_flight(self, tel: Telemetry) -> None:
+        """SIGINT/SIGTERM: stop with a position hold, then HOLD (or land) within 1 s."""
+        now = self.clock.now()
+        self.recorder.event(now, "stop_requested", reason=self._stop_reason)
+        self._hold_point = None
+        sp = self._hold_here(tel, "stop")
+        deadline = now + 0.5
+        while self.clock.now() < deadline:
+            await self._send(sp)
+            await self.clock.sleep(self.config.period_s)
+        await self._switch(self.config.stop_action)
+        raise Interrupted(
+            f"{self._stop_reason}: stopped and switched to {self.config.stop_action.upper()}"
+        )
+
+    def _update_progress(self, tel: Telemetry) -> None:
+        p = self.progress
+        idx = min(self.planner.mission_index, len(self.planner.mission) - 1)
+        wp = self.planner.mission[idx]
+        n, e, _ = tel.position_ned_m
+        p.waypoint_index = idx + (1 if self.planner.done else 0)
+        p.distance_to_go_m = float(math.hypot(wp.north_m - n, wp.east_m - e))
+        p.speed_m_s = float(math.hypot(tel.velocity_ned_m_s[0], tel.velocity_ned_m_s[1]))
+        p.planner_mode = self.planner.mode.value
+        p.stuck_events = self.stuck_events
+
+    def _result(self, error: BaseException | None) -> FlightResult:
+        total = len(self.planner.mission)
+        reached = self.planner.mission_index + (1 if self.planner.done else 0)
+        start = self._start_s
+        end = self._end_s if self._end_s is not None else self.clock.now()
+        flight_time = 0.0 if start is None else end - start
+        trips = 0 if self.watchdog is None else len(self.watchdog.trips)
+        if error is None:
+            final = State.DONE
+            self._enter(final)
+            return FlightResult(
+                "mission_complete",
+                f"mission complete: {reached}/{total} waypoints",
+                final, reached, total, flight_time, self.astar_calls, self.stuck_events,
+                trips, True,
+            )  # fmt: skip
+        failed_in = self.state
+        self._enter(State.ABORT)
+        return FlightResult(
+            exit_reason_of(error),
+            f"{error} (in {failed_in.value.upper()})",
+            State.ABORT, reached, total, flight_time, self.astar_calls, self.stuck_events,
+            trips, False,
+        )  # fmt: skip
+
+
+class _Timeout:
+    """``asyncio.timeout`` that raises :class:`StepTimeout` naming the step."""
+
+    def __init__(self, seconds: float, message: str, state: State) -> None:
+        self._cm = asyncio.timeout(seconds)
+        self._message = message
+
+    async def __aenter__(self) -> None:
+        await self._cm.__aenter__()
+
+    async def __aexit__(self, exc_type: Any, exc: Any, tb: Any) -> None:
+        try:
+            await self._cm.__aexit__(exc_type, exc, tb)
+        except TimeoutError:
+            raise StepTimeout(self._message) from None

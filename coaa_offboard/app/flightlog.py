@@ -1,0 +1,206 @@
+"""Flight records: a JSON-lines log while flying, and at the end ``summary.json``, a PNG of
+the learned map with the flown path, and the learned map as a ``map_server`` YAML.
+
+Log lines are ``{"t_s": ..., "type": "event" | "state" | "telemetry" | "command" |
+"planner", ...}``; telemetry is thinned to ``telemetry_every_s``.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+from typing import IO, Any
+
+import numpy as np
+
+from coaa_offboard.app.autopilot import Telemetry
+from coaa_offboard.app.executor import FlightResult, State
+from coaa_offboard.app.setpoints import OffboardSetpoint
+from coaa_offboard.core.grid import OccupancyGrid
+from coaa_offboard.core.planner import PlannerOutput
+
+
+def _finite(x: float) -> float | None:
+    return round(float(x), 4) if math.isfinite(x) else None
+
+
+def interval_stats_ms(times_s: list[float]) -> dict[str, float | None]:
+    """p50/p99/max of the intervals between consecutive times [ms]."""
+    if len(times_s) < 2:
+        return {"p50_ms": None, "p99_ms": None, "max_ms": None, "count": len(times_s)}
+    d = np.diff(np.asarray(times_s)) * 1000.0
+    return {
+        "p50_ms": round(float(np.percentile(d, 50)), 2),
+        "p99_ms": round(float(np.percentile(d, 99)), 2),
+        "max_ms": round(float(d.max()), 2),
+        "count": int(d.size),
+    }
+
+
+class FlightLog:
+    """The executor's :class:`~coaa_offboard.app.executor.FlightRecorder`, writing JSONL.
+
+    Parameters
+    ----------
+    log_dir
+        Directory for ``flight.jsonl`` and the end products (created).
+    telemetry_every_s
+        Minimum spacing of telemetry lines [s].
+    """
+
+    def __init__(self, log_dir: Path, telemetry_every_s: float = 0.1) -> None:
+        self.log_dir = Path(log_dir)
+        self.log_dir.mkdir(parents=True, exist_ok=True)
+        self.path = self.log_dir / "flight.jsonl"
+        self._f: IO[str] = self.path.open("w", encoding="utf-8")
+        self._tel_every = telemetry_every_s
+        self._last_tel_s = -math.inf
+        self.path_ne_m: list[tuple[float, float]] = []
+        self.distance_m = 0.0
+        self.min_obstacle_m = math.inf
+        self.events: list[dict[str, Any]] = []
+        self._last_pos: tuple[float, float] | None = None
+
+    def _write(self, now_s: float, kind: str, fields: dict[str, Any]) -> None:
+        line = {"t_s": round(now_s, 4), "type": kind, **fields}
+        self._f.write(json.dumps(line, default=str) + "\n")
+
+    # -- FlightRecorder ----------------------------------------------------------------
+    def event(self, now_s: float, name: str, **fields: Any) -> None:
+        self.events.append({"t_s": now_s, "name": name, **fields})
+        self._write(now_s, "event", {"name": name, **fields})
+
+    def state(self, now_s: float, state: State) -> None:
+        self._write(now_s, "state", {"state": state.value})
+
+    def telemetry(self, now_s: float, tel: Telemetry) -> None:
+        n, e, _ = tel.position_ned_m
+        if math.isfinite(n) and math.isfinite(e):
+            if self._last_pos is not None:
+                self.distance_m += math.hypot(n - self._last_pos[0], e - self._last_pos[1])
+            self._last_pos = (n, e)
+            self.path_ne_m.append((n, e))
+        if now_s - self._last_tel_s >= self._tel_every:
+            self._last_tel_s = now_s
+            self._write(
+                now_s,
+                "telemetry",
+                {
+                    "position_ned_m": [_finite(v) for v in tel.position_ned_m],
+                    "velocity_ned_m_s": [_finite(v) for v in tel.velocity_ned_m_s],
+                    "yaw_deg": _finite(tel.yaw_deg),
+                    "mode": tel.mode.value,
+                    "armed": tel.armed,
+                    "in_air": tel.in_air,
+                },
+            )
+
+    def command(self, now_s: float, setpoint: OffboardSetpoint, fresh: bool) -> None:
+        self._write(now_s, "command", {"fresh": fresh, **setpoint.as_dict()})
+
+    def planner(self, now_s: float, out: PlannerOutput) -> None:
+        st = out.status
+        if math.isfinite(st.d1_m):
+            self.min_obstacle_m = min(self.min_obstacle_m, st.d1_m)
+        self._write(
+            now_s,
+            "planner",
+            {
+                "mode": st.mode.value,
+                "mission_index": st.mission_index,
+                "velocity_ne_m_s": [round(float(v), 3) for v in out.velocity_ne_m_s],
+                "hold": out.hold_position,
+                "d1_m": _finite(st.d1_m),
+                "speed_limit_m_s": _finite(st.speed_limit_m_s),
+                "stuck": st.stuck,
+                "astar_calls": st.astar_calls,
+                "replan_pending": st.replan_pending,
+            },
+        )
+
+    def close(self) -> None:
+        if not self._f.closed:
+            self._f.close()
+
+    # -- end products ------------------------------------------------------------------
+    def summary(
+        self,
+        result: FlightResult,
+        send_times_s: list[float],
+        extra: dict[str, Any] | None = None,
+    ) -> dict[str, Any]:
+        """The ``summary.json`` content."""
+        out: dict[str, Any] = {
+            "waypoints_total": result.waypoints_total,
+            "waypoints_reached": result.waypoints_reached,
+            "flight_time_s": round(result.flight_time_s, 2),
+            "distance_m": round(self.distance_m, 2),
+            "astar_calls": result.astar_calls,
+            "stuck_events": result.stuck_events,
+            "setpoint_interval": interval_stats_ms(send_times_s),
+            "min_obstacle_distance_m": _finite(self.min_obstacle_m),
+            "watchdog_trips": result.watchdog_trips,
+            "exit_reason": result.exit_reason,
+            "message": result.message,
+        }
+        if extra:
+            out.update(extra)
+        return out
+
+    def write_outputs(
+        self,
+        summary: dict[str, Any],
+        grid: OccupancyGrid,
+        waypoints_ne_m: list[tuple[float, float]],
+    ) -> dict[str, Path]:
+        """Write summary.json, learned_map.yaml/.pgm and learned_map.png; returns the paths."""
+        self.close()
+        paths = {
+            "summary": self.log_dir / "summary.json",
+            "map_yaml": self.log_dir / "learned_map.yaml",
+            "map_png": self.log_dir / "learned_map.png",
+            "log": self.path,
+        }
+        paths["summary"].write_text(json.dumps(summary, indent=2) + "\n", encoding="utf-8")
+        grid.save(paths["map_yaml"])
+        plot_learned_map(grid, self.path_ne_m, waypoints_ne_m, paths["map_png"])
+        return paths
+
+
+def plot_learned_map(
+    grid: OccupancyGrid,
+    path_ne_m: list[tuple[float, float]],
+    waypoints_ne_m: list[tuple[float, float]],
+    out_png: Path,
+) -> None:
+    """The learned map (occupied black, free white, unknown grey) with path and waypoints."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    spec = grid.spec
+    img = np.full(spec.shape, 0.75)
+    img[~grid.unknown] = 1.0
+    img[grid.occupied] = 0.0
+    e0, n0 = spec.origin_e_m, spec.origin_n_m
+    extent = (e0, e0 + spec.n_cols * spec.resolution_m, n0, n0 + spec.n_rows * spec.resolution_m)
+    fig, ax = plt.subplots(figsize=(7, 7))
+    try:
+        ax.imshow(img, origin="lower", extent=extent, cmap="gray", vmin=0, vmax=1)
+        if path_ne_m:
+            p = np.asarray(path_ne_m)
+            ax.plot(p[:, 1], p[:, 0], "-", color="tab:blue", lw=1.5, label="flown path")
+        if waypoints_ne_m:
+            w = np.asarray(waypoints_ne_m)
+            ax.plot(w[:, 1], w[:, 0], "o", color="tab:red", label="waypoints")
+        ax.plot([0.0], [0.0], "^", color="tab:green", label="take-off")
+        ax.set_xlabel("east [m]")
+        ax.set_ylabel("north [m]")
+        ax.set_aspect("equal")
+        ax.legend(loc="best", fontsize=8)
+        ax.set_title("learned map and flown path")
+        fig.savefig(out_png, dpi=110, bbox_inches="tight")
+    finally:
+        plt.close(fig)

@@ -1,0 +1,217 @@
+"""``coaa-fly MISSION --sim``: the mock PX4 and the simulated rangefinder, really networked.
+
+:class:`SimStack` starts a :class:`~coaa_offboard.mock.MockAutopilot` on UDP loopback
+(sending to 14540 if that port is free, else to a free port), opens its own Zenoh session
+listening on a free ``tcp/127.0.0.1`` port, and runs a
+:class:`~coaa_offboard.sim.rangefinder_node.RangefinderNode` publishing scans of the
+mission's world on the mission's sensor key. The app connects to both like it would to a
+real vehicle (MAVSDK over UDP, a second Zenoh session over TCP); nothing is shared in
+memory. A truth thread watches the mock's ground truth against the world for
+``collisions`` and ``min_clearance_m``.
+"""
+
+from __future__ import annotations
+
+import math
+import socket
+import threading
+from dataclasses import dataclass
+from types import TracebackType
+from typing import Any
+
+from coaa_offboard.mission.schema import Mission
+from coaa_offboard.mock import LinkConfig, MockAutopilot, MockConfig
+from coaa_offboard.mock.geo import GeoPoint
+from coaa_offboard.sim.rangefinder import RangefinderParams
+from coaa_offboard.sim.rangefinder_node import MockPoseSource, RangefinderNode
+from coaa_offboard.sim.vehicle import VehicleParams
+from coaa_offboard.sim.world import World
+
+DEFAULT_MAVLINK_PORT = 14540
+
+
+def udp_port_free(port: int) -> bool:
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        try:
+            s.bind(("127.0.0.1", port))
+        except OSError:
+            return False
+    return True
+
+
+def free_udp_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+def free_tcp_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+@dataclass
+class Truth:
+    """Ground truth of the flown path against the world."""
+
+    collisions: int = 0
+    min_clearance_m: float = math.inf
+    samples: int = 0
+
+
+class _TruthWatcher:
+    def __init__(self, mock: MockAutopilot, world: World, offset: tuple[float, float]) -> None:
+        self._mock = mock
+        self._world = world
+        self._offset = offset
+        self._radius = 0.4
+        self.truth = Truth()
+        self._in_collision = False
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, name="sim-truth", daemon=True)
+
+    def start(self) -> None:
+        self._radius = (self._mock.config.vehicle_params or VehicleParams()).radius_m
+        self._thread.start()
+
+    def stop(self) -> None:
+        self._stop.set()
+        self._thread.join(timeout=2.0)
+
+    def _run(self) -> None:
+        while not self._stop.wait(0.02):
+            try:
+                p = self._mock.position_ned_m
+                airborne = self._mock.altitude_m > 0.3
+            except RuntimeError:
+                return
+            if not airborne:
+                continue
+            c = float(self._world.clearance_m(p[0] + self._offset[0], p[1] + self._offset[1]))
+            t = self.truth
+            t.samples += 1
+            t.min_clearance_m = min(t.min_clearance_m, c)
+            colliding = c < self._radius
+            if colliding and not self._in_collision:
+                t.collisions += 1
+            self._in_collision = colliding
+
+
+class SimStack:
+    """Mock autopilot + simulated rangefinder on loopback, as a context manager.
+
+    Parameters
+    ----------
+    mission
+        The mission (its ``sim`` section gives the world and the home).
+    world
+        Override the mission's world (tests).
+    mavlink_port
+        Port the mock sends to (MAVSDK listens); default 14540, or a free one if taken.
+    ready_after_s
+        Mock boot time until pre-arm checks pass [s].
+    sensor
+        Rangefinder model; default range R_OBS of the mission, 10 Hz.
+    mock_params
+        PX4 parameter overrides for the mock.
+    """
+
+    def __init__(
+        self,
+        mission: Mission,
+        *,
+        world: World | None = None,
+        mavlink_port: int | None = None,
+        ready_after_s: float = 2.0,
+        sensor: RangefinderParams | None = None,
+        mock_params: dict[str, float] | None = None,
+        seed: int = 0,
+    ) -> None:
+        self.mission = mission
+        if world is None:
+            if mission.sim is None:
+                from coaa_offboard.errors import ConfigError
+
+                raise ConfigError(
+                    f"mission {mission.name!r}: sim: --sim needs a sim section with the world"
+                )
+            from coaa_offboard.sim.worlds import build_world
+
+            world = build_world(mission.sim.world.spec())
+        self.world = world
+        if mavlink_port is None:
+            mavlink_port = (
+                DEFAULT_MAVLINK_PORT if udp_port_free(DEFAULT_MAVLINK_PORT) else free_udp_port()
+            )
+        self.mavlink_port = mavlink_port
+        self.zenoh_endpoint = f"tcp/127.0.0.1:{free_tcp_port()}"
+        self._ready_after_s = ready_after_s
+        self.sensor = sensor or RangefinderParams(range_max_m=mission.planner.r_obs_m)
+        self._mock_params = dict(mock_params or {})
+        self._seed = seed
+        self.mock: MockAutopilot | None = None
+        self.node: RangefinderNode | None = None
+        self._session: Any = None
+        self._publisher: Any = None
+        self._truth: _TruthWatcher | None = None
+
+    @property
+    def connect_url(self) -> str:
+        return f"udpin://127.0.0.1:{self.mavlink_port}"
+
+    def start(self) -> SimStack:
+        from coaa_offboard.zenoh_io.bridge import ScanPublisher
+        from coaa_offboard.zenoh_io.config import ZenohSettings, open_session
+
+        home = self.mission.sim_home
+        config = MockConfig(
+            home=GeoPoint(home.lat_deg, home.lon_deg, home.alt_m or 488.0),
+            onboard=LinkConfig(remote_port=self.mavlink_port),
+            gcs=None,
+            ready_after_s=self._ready_after_s,
+            params=self._mock_params,
+            seed=self._seed,
+        )
+        try:
+            self.mock = MockAutopilot(config).start()
+            self._session = open_session(ZenohSettings(listen=(self.zenoh_endpoint,)))
+            self._publisher = ScanPublisher(self._session, self.mission.sensor.vehicle_id)
+            self.node = RangefinderNode(
+                self.world, MockPoseSource(self.mock), self._publisher, self.sensor,
+                seed=self._seed,
+            ).start()  # fmt: skip
+            self._truth = _TruthWatcher(self.mock, self.world, self.node.offset_ne_m)
+            self._truth.start()
+        except BaseException:
+            self.stop()
+            raise
+        return self
+
+    def stop(self) -> None:
+        if self._truth is not None:
+            self._truth.stop()
+        if self.node is not None:
+            self.node.stop()
+        if self._publisher is not None:
+            self._publisher.close()
+            self._publisher = None
+        if self._session is not None:
+            self._session.close()
+            self._session = None
+        if self.mock is not None:
+            self.mock.stop()
+
+    def truth(self) -> Truth:
+        return self._truth.truth if self._truth is not None else Truth()
+
+    def __enter__(self) -> SimStack:
+        return self.start()
+
+    def __exit__(
+        self,
+        exc_type: type[BaseException] | None,
+        exc: BaseException | None,
+        tb: TracebackType | None,
+    ) -> None:
+        self.stop()
