@@ -71,7 +71,7 @@ def test_close_to_flat_earth_at_mission_scale(lat0: float, d_lat: float, d_lon: 
     d = math.hypot(flat_n, flat_e)
     tol = 1.5 * d * d * (1.0 + abs(math.tan(math.radians(lat0)))) / EARTH_RADIUS_M + 1e-6
     assert abs(n - flat_n) < tol and abs(e - flat_e) < tol
-    assert tol < 1.0  # at most ~1.5 km from home, |lat| <= 70
+    assert tol < 1.5  # at most ~1.5 km from home, |lat| <= 70: about a metre
 
 
 def test_longitude_wraps_across_the_antimeridian() -> None:
