@@ -47,6 +47,11 @@ from coaa_offboard.core.stuck import NetVelocityDetector, StuckDetector
 Vec = NDArray[np.float64]
 
 
+_LEG_BAND = 0.35
+"""Half-width of the band checked clear around a straight leg, as a fraction of the A*
+inflation (0.25 let the vehicle graze a palm, 0.5 made it refuse gaps A* had found: measured)."""
+
+
 def _unit(v: Vec) -> Vec:
     norm = float(np.hypot(v[0], v[1]))
     return v / norm if norm > 1e-9 else np.zeros(2)
@@ -381,12 +386,12 @@ class Planner:
         )
 
     def _leg_is_clear(self, position: Vec, target: Vec) -> bool:
-        """True if a band of half the inflation either side of the straight line to
-        ``target`` crosses no known obstacle cell."""
+        """True if a band of ``_LEG_BAND`` times the inflation either side of the straight
+        line to ``target`` crosses no known obstacle cell."""
         spec = self.grid.spec
         origin = np.array([spec.origin_n_m, spec.origin_e_m])
         d = _unit(target - position)
-        side = np.array([-d[1], d[0]]) * (0.5 * self.inflation_m)
+        side = np.array([-d[1], d[0]]) * (_LEG_BAND * self.inflation_m)
         for offset in (np.zeros(2), side, -side):
             a = (position + offset - origin) / spec.resolution_m
             b = (target + offset - origin) / spec.resolution_m
