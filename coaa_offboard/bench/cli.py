@@ -7,6 +7,12 @@ Subcommands::
     coaa-bench step [--json]                      control-tick and replan latency
     coaa-bench compare [--json] [--plot FILE]     COAA* against continuous A* (Phase 2)
     coaa-bench vehicle [--json]                   vehicle model against recorded PX4 runs
+    coaa-bench navigate MAP.map SCEN.scen --cell-m C [--json] [--limit K] [--every N]
+                        [--algorithm coaa|continuous-astar]
+                                                  fly MovingAI scenarios, map unknown
+    coaa-bench phase1 [--plot DIR] [--json]       factory twice (prior map), estate route
+    coaa-bench report [--out FILE] [--figures DIR] [--quick]
+                                                  regenerate docs/benchmarks.md from runs
 """
 
 from __future__ import annotations
@@ -22,6 +28,9 @@ _SUBCOMMANDS = {
     "step": ("coaa_offboard.bench.step_bench", "control-tick and replan latency"),
     "compare": ("coaa_offboard.bench.compare_bench", "COAA* vs continuous A* on the 4 maps"),
     "vehicle": ("coaa_offboard.bench.vehicle_bench", "vehicle model vs recorded PX4 SITL"),
+    "navigate": ("coaa_offboard.bench.navigate_bench", "fly MovingAI scenarios, map unknown"),
+    "phase1": ("coaa_offboard.bench.phase1_bench", "factory twice (prior map), estate route"),
+    "report": ("coaa_offboard.bench.report", "regenerate docs/benchmarks.md from runs"),
 }
 
 
