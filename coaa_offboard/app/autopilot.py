@@ -93,6 +93,9 @@ class Autopilot(Protocol):
 
     async def send_setpoint(self, setpoint: OffboardSetpoint) -> None: ...
 
+    def send_setpoint_nowait(self, setpoint: OffboardSetpoint) -> None:
+        """Send a setpoint from the loop without awaiting (a non-blocking native call)."""
+
     async def start_offboard(self) -> None: ...
 
     async def hold(self) -> None:
@@ -194,9 +197,7 @@ class MavsdkAutopilot:
         self._action = ActionAsync(system)
         self._telemetry_plugin = TelemetryAsync(system)
         self._offboard = OffboardAsync(system)
-        if not hasattr(self._offboard, "_plugin") or not hasattr(
-            self._telemetry_plugin, "_plugin"
-        ):
+        if not hasattr(self._offboard, "_plugin") or not hasattr(self._telemetry_plugin, "_plugin"):
             raise FlightError("this mavsdk build lacks the native plugin the watchdog needs")
 
     async def close(self) -> None:
@@ -319,6 +320,28 @@ class MavsdkAutopilot:
             await self._offboard.set_position_velocity_ned(
                 pos, VelocityNedYaw(vn, ve, vd, setpoint.yaw_deg)
             )
+
+    def send_setpoint_nowait(self, setpoint: OffboardSetpoint) -> None:
+        """The control loop's send: MAVSDK's ``Offboard.set_*`` stores the setpoint under a
+        mutex and queues one MAVLink message (microseconds, no waiting on the vehicle), so
+        it is called directly instead of through ``run_in_executor`` - a thread hand-off
+        per tick would put the scheduling latency of a second thread into every interval."""
+        from mavsdk.plugins.offboard import OffboardError, PositionNedYaw, VelocityNedYaw
+
+        n, e, d = setpoint.position_ned_m
+        pos = PositionNedYaw(n, e, d, setpoint.yaw_deg)
+        with self._hold_lock:
+            self._hold_yaw_deg = setpoint.yaw_deg
+            self._hold_down_m = d
+        off = self._offboard._plugin
+        try:
+            if setpoint.velocity_ned_m_s is None:
+                off.set_position_ned(pos)
+            else:
+                vn, ve, vd = setpoint.velocity_ned_m_s
+                off.set_position_velocity_ned(pos, VelocityNedYaw(vn, ve, vd, setpoint.yaw_deg))
+        except OffboardError as exc:
+            raise FlightError(f"sending the setpoint failed: {exc.result.name}") from None
 
     async def start_offboard(self) -> None:
         from mavsdk.asyncio.plugins.offboard import OffboardError

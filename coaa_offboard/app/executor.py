@@ -417,6 +417,8 @@ class Executor:
         self._last_out: PlannerOutput | None = None
         self.stuck_events = 0
         self.astar_calls = 0
+        self.last_step_s = 0.0
+        self.max_step_s = 0.0
 
     # ------------------------------------------------------------------ public
     def request_stop(self, reason: str = "stop requested") -> None:
@@ -567,7 +569,12 @@ class Executor:
 
     # ------------------------------------------------------------------ FOLLOW
     async def _send(self, sp: OffboardSetpoint) -> None:
-        await self.autopilot.send_setpoint(sp)
+        self._send_now(sp)
+        await asyncio.sleep(0)
+
+    def _send_now(self, sp: OffboardSetpoint) -> None:
+        """Send a fresh command and feed the watchdog (no await: nothing can run between)."""
+        self.autopilot.send_setpoint_nowait(sp)
         now = self.clock.now()
         if self.watchdog is not None:
             self.watchdog.feed()
@@ -595,9 +602,12 @@ class Executor:
         self, plans: list[PlanResult], state: VehicleState2D, scan: Scan | None, now: float
     ) -> PlannerOutput:
         """Runs on the planner thread: hand in finished replans, then one step."""
+        t0 = time.perf_counter()
         for plan in plans:
             self.planner.accept_plan(plan)
-        return self.planner.step(state, scan, now)
+        out = self.planner.step(state, scan, now)
+        self.last_step_s = time.perf_counter() - t0
+        return out
 
     async def _solve(self, request: ReplanRequest) -> None:
         loop = asyncio.get_running_loop()
@@ -615,6 +625,10 @@ class Executor:
         )
 
     async def _follow(self, tg: asyncio.TaskGroup) -> None:
+        """The fixed-rate loop. Each tick first sends the command (shaped from the newest
+        telemetry and the last planner output) and feeds the watchdog, with no await in
+        between, then starts the planner step whose output the next tick uses. The send
+        time therefore depends only on the loop waking up, not on thread hand-offs."""
         cfg = self.config
         loop = asyncio.get_running_loop()
         period = cfg.period_s
@@ -623,6 +637,7 @@ class Executor:
         last_seq = 0
         pending: asyncio.Future[PlannerOutput] | None = None
         pending_since = 0.0
+        out: PlannerOutput | None = None
         next_t = self.clock.now()
         while True:
             next_t += period
@@ -632,9 +647,8 @@ class Executor:
             await self.clock.sleep(max(delay, 0.0))
             now = self.clock.now()
             tel = self.autopilot.telemetry()
-            self.recorder.telemetry(now, tel)
-            self._update_progress(tel)
 
+            # -- safety checks (may hold and raise) --------------------------------------
             if self.watchdog is not None:
                 trip = self.watchdog.take_trip()
                 if trip is not None:
@@ -656,7 +670,6 @@ class Executor:
             if self._stop_event.is_set():
                 await self._stop_flight(tel)
             self._check_link_and_mode(tel, now)
-
             reading = self.scans.latest()
             age = math.inf if reading is None else now - reading.received_s
             if age >= cfg.sensor_abort_s:
@@ -668,13 +681,50 @@ class Executor:
                     ),
                     cfg.sensor_loss_action,
                 )
+
+            # -- collect the planner step started last tick ------------------------------
+            if pending is not None and pending.done():
+                out = pending.result()
+                pending = None
+                if self._take_output(now, out, tg):
+                    self._send_now(self._hold_here(tel, "done"))
+                    return
+            stalled_s = now - pending_since if pending is not None else 0.0
+
+            # -- this tick's command ------------------------------------------------------
             if age >= cfg.sensor_hold_s:
                 if self._holding_why != "sensor":
                     self.recorder.event(now, "sensor_stale_hold", age_s=round(age, 3))
-                await self._send(self._hold_here(tel, "sensor"))
-                continue
+                sp = self._hold_here(tel, "sensor")
+            elif stalled_s > cfg.planner_deadline_s:
+                if self._holding_why != "planner":
+                    self.recorder.event(now, "planner_overrun_hold", waited_s=round(stalled_s, 3))
+                if stalled_s >= cfg.planner_stall_abort_s:
+                    await self._abort_hold(
+                        tel,
+                        PlannerStalled(
+                            f"the planner has not returned for {stalled_s:.1f} s; "
+                            "holding position, switching to HOLD"
+                        ),
+                    )
+                sp = self._hold_here(tel, "planner")
+            elif out is None or out.hold_position:
+                sp = self._hold_here(tel, "planner" if out is None else out.status.mode.value)
+            else:
+                self._release_hold()
+                sp = velocity_setpoint(
+                    np.array(tel.position_ned_m[:2]),
+                    out.velocity_ne_m_s,
+                    self._down_m,
+                    self._yaw_deg,
+                    cfg.shaping,
+                )
+            self._send_now(sp)
+            self.recorder.telemetry(now, tel)
+            self._update_progress(tel)
 
-            if pending is None:
+            # -- start the next planner step ----------------------------------------------
+            if pending is None and age < cfg.sensor_hold_s:
                 scan = None
                 if reading is not None and reading.seq != last_seq:
                     last_seq = reading.seq
@@ -689,47 +739,19 @@ class Executor:
                     self._planner_pool, self._step_planner, plans, state, scan, now
                 )
                 pending_since = now
-            done, _ = await asyncio.wait({pending}, timeout=cfg.planner_deadline_s)
-            if not done:
-                stalled = self.clock.now() - pending_since
-                if self._holding_why != "planner":
-                    self.recorder.event(now, "planner_overrun_hold", waited_s=round(stalled, 3))
-                if stalled >= cfg.planner_stall_abort_s:
-                    await self._abort_hold(
-                        tel,
-                        PlannerStalled(
-                            f"the planner has not returned for {stalled:.1f} s; "
-                            "holding position, switching to HOLD"
-                        ),
-                    )
-                await self._send(self._hold_here(tel, "planner"))
-                continue
-            out = pending.result()
-            pending = None
-            self._last_out = out
-            self.recorder.planner(now, out)
-            self.astar_calls = out.status.astar_calls
-            if out.status.events:
-                for ev in out.status.events:
-                    self.recorder.event(now, "planner", what=ev)
-                self.stuck_events += sum(1 for ev in out.status.events if ev == "stuck")
-            if out.replan is not None:
-                self._tasks.append(tg.create_task(self._solve(out.replan), name="astar"))
-            if self.planner.done:
-                await self._send(self._hold_here(tel, "done"))
-                return
-            if out.hold_position:
-                sp = self._hold_here(tel, out.status.mode.value)
-            else:
-                self._release_hold()
-                sp = velocity_setpoint(
-                    np.array(tel.position_ned_m[:2]),
-                    out.velocity_ne_m_s,
-                    self._down_m,
-                    self._yaw_deg,
-                    cfg.shaping,
-                )
-            await self._send(sp)
+
+    def _take_output(self, now: float, out: PlannerOutput, tg: asyncio.TaskGroup) -> bool:
+        """Book-keeping of one planner output; True when the mission is complete."""
+        self._last_out = out
+        self.max_step_s = max(self.max_step_s, self.last_step_s)
+        self.recorder.planner(now, out)
+        self.astar_calls = out.status.astar_calls
+        for ev in out.status.events:
+            self.recorder.event(now, "planner", what=ev)
+        self.stuck_events += sum(1 for ev in out.status.events if ev == "stuck")
+        if out.replan is not None:
+            self._tasks.append(tg.create_task(self._solve(out.replan), name="astar"))
+        return self.planner.done
 
     def _check_link_and_mode(self, tel: Telemetry, now: float) -> None:
         if tel.updated_s is None or now - tel.updated_s > self.config.link_timeout_s:
