@@ -43,6 +43,8 @@ from numba import njit
 from numpy.typing import NDArray
 from scipy import ndimage
 
+from coaa_offboard.core.edt import squared_edt, squared_edt_bounded
+
 SQRT2 = math.sqrt(2.0)
 
 BoolArray = NDArray[np.bool_]
@@ -397,6 +399,109 @@ def danger_cost(
     d_m = np.asarray(ndimage.distance_transform_edt(~grid), dtype=np.float64) * resolution_m
     closeness = np.clip(1.0 - d_m / radius_m, 0.0, 1.0)
     return np.asarray(1.0 + weight * closeness**2, dtype=np.float64)
+
+
+# Below this reach [cells] the bounded transform beats the full one (measured on 512 x 512).
+_BOUNDED_EDT_MAX_CELLS = 32
+
+
+@njit(cache=True)
+def _layers(
+    d2: NDArray[np.int32] | NDArray[np.int64],
+    exact2: int,
+    resolution_m: float,
+    block_below_m: float,
+    weight: float,
+    radius_m: float,
+    want_cost: bool,
+) -> tuple[NDArray[np.bool_], NDArray[np.float64]]:
+    """Blocked cells and danger cost from squared clearances ``d2`` [cells^2].
+
+    Cells with ``d2 > exact2`` are known to be beyond both ``block_below_m`` and
+    ``radius_m``: unblocked, cost exactly 1. The others use the same float64 operations in
+    the same order as the numpy expressions in :func:`danger_cost`, so the values are
+    bit-identical.
+    """
+    rows, cols = d2.shape
+    blocked = np.zeros((rows, cols), dtype=np.bool_)
+    cost = np.ones((rows, cols) if want_cost else (0, 0), dtype=np.float64)
+    for i in range(rows):
+        for j in range(cols):
+            q = d2[i, j]
+            if q > exact2:
+                continue
+            clearance_m = math.sqrt(float(q)) * resolution_m
+            blocked[i, j] = clearance_m < block_below_m
+            if want_cost:
+                x = min(max(1.0 - clearance_m / radius_m, 0.0), 1.0)
+                cost[i, j] = 1.0 + weight * x * x
+    return blocked, cost
+
+
+def clearance_layers(
+    occupied: BoolArray,
+    resolution_m: float,
+    block_below_m: float,
+    weight: float,
+    radius_m: float,
+) -> tuple[BoolArray, FloatArray | None]:
+    """The A* inputs from an occupancy grid: inflated cells and the danger cost.
+
+    With ``d`` the distance from a cell centre to the nearest occupied cell centre [m]
+    (Euclidean distance transform times ``resolution_m``; no occupied cell: infinite)::
+
+        blocked = d < block_below_m
+        cost    = 1 + weight * clip(1 - d / radius_m, 0, 1) ** 2   (None if weight == 0)
+
+    Only distances below ``max(block_below_m, radius_m)`` matter, so the transform is
+    computed exactly up to that reach only (:func:`~coaa_offboard.core.edt.squared_edt_bounded`)
+    when the reach is small, in full otherwise. Values are bit-identical to computing ``d``
+    with ``scipy.ndimage.distance_transform_edt`` on a grid with an occupied cell.
+
+    Parameters
+    ----------
+    occupied
+        Shape (rows, cols), True = occupied.
+    resolution_m
+        Cell side [m], > 0.
+    block_below_m
+        Cells closer than this to an occupied cell are blocked [m].
+    weight
+        Extra cost at an obstacle [-], >= 0.
+    radius_m
+        Distance at which the penalty reaches zero [m], > 0 (unused if ``weight`` is 0).
+    """
+    if not resolution_m > 0.0:
+        raise ValueError(f"resolution_m must be > 0, got {resolution_m}")
+    if not weight >= 0.0:
+        raise ValueError(f"weight must be >= 0, got {weight}")
+    want_cost = weight > 0.0
+    if want_cost and not radius_m > 0.0:
+        raise ValueError(f"radius_m must be > 0, got {radius_m}")
+    grid = np.ascontiguousarray(occupied, dtype=np.bool_)
+    if grid.ndim != 2:
+        raise ValueError(f"occupied must be a 2D array, got shape {grid.shape}")
+    if not grid.any():  # no obstacle: d is infinite everywhere
+        ones = np.ones(grid.shape, dtype=np.float64) if want_cost else None
+        return np.zeros(grid.shape, dtype=np.bool_), ones
+    reach_m = max(block_below_m, radius_m) if want_cost else block_below_m
+    # Two cells of margin: any distance above exact_cells is beyond the reach by more than
+    # a cell, far beyond any rounding of the float comparisons.
+    exact_cells = math.floor(max(reach_m, 0.0) / resolution_m) + 2
+    if exact_cells <= _BOUNDED_EDT_MAX_CELLS:
+        d2 = squared_edt_bounded(grid, exact_cells)
+    else:
+        d2 = squared_edt(grid)
+    blocked, cost = _layers(
+        d2,
+        exact_cells * exact_cells,
+        float(resolution_m),
+        float(block_below_m),
+        float(weight),
+        float(radius_m),
+        want_cost,
+    )
+    return blocked, (cost if want_cost else None)
 
 
 def benchmark_grid(

@@ -28,9 +28,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 from numpy.typing import NDArray
-from scipy import ndimage
 
-from coaa_offboard.core.astar import AStarResult, PathStatus, astar
+from coaa_offboard.core.astar import AStarResult, PathStatus, astar, clearance_layers
 from coaa_offboard.core.avoidance import (
     avoidance_command,
     closest_obstacles,
@@ -119,8 +118,16 @@ class ReplanRequest:
         """Blocked cells (occupied, inflated by ``inflation_m``) and the danger cost."""
         spec = self.spec
         occupied = self.occupied
-        clearance_m = ndimage.distance_transform_edt(~occupied) * spec.resolution_m
-        blocked = clearance_m < max(self.inflation_m, 0.5 * spec.resolution_m)
+        # Clearance d [m] = Euclidean distance transform of the occupied cells, computed
+        # exactly up to the reach that matters: blocked = d < max(inflation, half a cell),
+        # cost = 1 + w * clip(1 - d / r, 0, 1) ** 2.
+        blocked, cell_cost = clearance_layers(
+            occupied,
+            spec.resolution_m,
+            max(self.inflation_m, 0.5 * spec.resolution_m),
+            max(self.danger_weight, 0.0),
+            self.danger_radius_m,
+        )
         # The vehicle may sit inside the inflation band, or even among cells the map marks
         # occupied (a cell is coarser than the clearance): let it out the nearest way. The
         # goal gets the same treatment for the inflation band only.
@@ -134,10 +141,6 @@ class ReplanRequest:
                     blocked[i0:i1, j0:j1] &= occupied[i0:i1, j0:j1]
                 else:
                     blocked[i0:i1, j0:j1] = False
-        cell_cost: NDArray[np.float64] | None = None
-        if self.danger_weight > 0.0:
-            x = np.clip(1.0 - clearance_m / self.danger_radius_m, 0.0, 1.0)
-            cell_cost = 1.0 + self.danger_weight * x * x
         return blocked, cell_cost
 
     def solve(self) -> PlanResult:
