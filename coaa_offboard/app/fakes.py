@@ -1,0 +1,223 @@
+"""Fakes for the executor, shipped with the package: a virtual clock, a kinematic autopilot
+and a scan source, so the state machine can be tested without sockets or real sleeps."""
+
+from __future__ import annotations
+
+import asyncio
+import math
+from dataclasses import dataclass, replace
+
+import numpy as np
+
+from coaa_offboard.app.autopilot import Mode, Telemetry
+from coaa_offboard.app.executor import ScanReading
+from coaa_offboard.app.setpoints import PX4_MPC_XY_P, OffboardSetpoint
+from coaa_offboard.core.scan import Scan
+from coaa_offboard.errors import ArmingDenied, OffboardRejected
+
+
+class FakeClock:
+    """Virtual time: ``sleep`` advances it at once (and yields ``real_yield_s`` of real time
+    so that worker threads, such as the planner's, get to run)."""
+
+    def __init__(self, start_s: float = 1000.0, real_yield_s: float = 0.001) -> None:
+        self.t = start_s
+        self._real = real_yield_s
+
+    def now(self) -> float:
+        return self.t
+
+    async def sleep(self, seconds: float) -> None:
+        self.t += max(seconds, 0.0)
+        await asyncio.sleep(self._real)
+
+
+@dataclass
+class FakeFaults:
+    deny_arming: bool = False
+    reject_offboard: bool = False
+    link_lost_after_s: float | None = None
+    pilot_takes_over_after_s: float | None = None
+
+
+class FakeAutopilot:
+    """A point mass following PX4's position loop ``v = v_ff + 0.95 (p_sp - p)``, clipped
+    at ``max_speed_m_s``, advanced lazily on every ``telemetry()`` call."""
+
+    def __init__(
+        self, clock: FakeClock, faults: FakeFaults | None = None, max_speed_m_s: float = 12.0
+    ) -> None:
+        self.clock = clock
+        self.faults = faults or FakeFaults()
+        self.max_speed_m_s = max_speed_m_s
+        self.p = np.zeros(3)
+        self.v = np.zeros(3)
+        self.mode = Mode.HOLD
+        self.armed = False
+        self.setpoint: OffboardSetpoint | None = None
+        self.setpoints: list[tuple[float, OffboardSetpoint]] = []
+        self.calls: list[str] = []
+        self.texts: list[str] = []
+        self.emergency_holds = 0
+        self._t = clock.now()
+        self._offboard_t: float | None = None
+
+    # -- model -----------------------------------------------------------------------
+    def _advance(self) -> None:
+        now = self.clock.now()
+        dt = now - self._t
+        self._t = now
+        if dt <= 0:
+            return
+        f = self.faults
+        if (
+            f.pilot_takes_over_after_s is not None
+            and self._offboard_t is not None
+            and now - self._offboard_t > f.pilot_takes_over_after_s
+            and self.mode is Mode.OFFBOARD
+        ):
+            self.mode = Mode.POSCTL
+        sp = self.setpoint
+        if self.mode is Mode.OFFBOARD and sp is not None:
+            target = np.array(sp.position_ned_m)
+            ff = np.zeros(3) if sp.velocity_ned_m_s is None else np.array(sp.velocity_ned_m_s)
+            v = ff + PX4_MPC_XY_P * (target - self.p)
+            speed = float(np.hypot(v[0], v[1]))
+            if speed > self.max_speed_m_s:
+                v[:2] *= self.max_speed_m_s / speed
+            self.v = v
+        elif self.mode is Mode.LAND:
+            self.v = np.array([0.0, 0.0, 1.0])
+        else:
+            self.v = np.zeros(3)
+        self.p = self.p + self.v * dt
+        if self.p[2] >= 0.0 and self.mode is Mode.LAND:
+            self.p[2] = 0.0
+            self.armed = False
+            self.mode = Mode.HOLD
+
+    # -- Autopilot -------------------------------------------------------------------
+    async def connect(self, url: str, timeout_s: float) -> None:
+        self.calls.append("connect")
+
+    async def run_telemetry(self) -> None:
+        await asyncio.Event().wait()
+
+    def telemetry(self) -> Telemetry:
+        self._advance()
+        now = self.clock.now()
+        lost = (
+            self.faults.link_lost_after_s is not None
+            and self._offboard_t is not None
+            and now - self._offboard_t > self.faults.link_lost_after_s
+        )
+        updated = now - 5.0 if lost else now
+        return Telemetry(
+            position_ned_m=(float(self.p[0]), float(self.p[1]), float(self.p[2])),
+            velocity_ned_m_s=(float(self.v[0]), float(self.v[1]), float(self.v[2])),
+            yaw_deg=0.0,
+            mode=self.mode,
+            armed=self.armed,
+            in_air=self.p[2] < -0.1,
+            landed=self.p[2] >= -0.1,
+            updated_s=updated,
+        )
+
+    async def wait_healthy(self, timeout_s: float) -> None:
+        self.calls.append("wait_healthy")
+
+    async def set_takeoff_altitude(self, altitude_m: float) -> None:
+        self.takeoff_alt_m = altitude_m
+
+    async def arm(self) -> None:
+        self.calls.append("arm")
+        if self.faults.deny_arming:
+            self.texts.append("Arming denied: Resolve system health failures first")
+            raise ArmingDenied("arming denied: COMMAND_DENIED")
+        self.armed = True
+
+    async def takeoff(self) -> None:
+        self.calls.append("takeoff")
+        self._advance()
+        self.p[2] = -self.takeoff_alt_m
+        self.mode = Mode.HOLD
+
+    async def send_setpoint(self, setpoint: OffboardSetpoint) -> None:
+        self.send_setpoint_nowait(setpoint)
+
+    def send_setpoint_nowait(self, setpoint: OffboardSetpoint) -> None:
+        self._advance()
+        self.setpoint = setpoint
+        self.setpoints.append((self.clock.now(), setpoint))
+
+    async def start_offboard(self) -> None:
+        self.calls.append("start_offboard")
+        if self.setpoint is None:
+            raise OffboardRejected("offboard rejected: NO_SETPOINT_SET")
+        if self.faults.reject_offboard:
+            self.texts.append("Switching to Offboard is currently not available")
+            return  # PX4's first ACK says ACCEPTED; the refusal follows
+        self._advance()
+        self.mode = Mode.OFFBOARD
+        self._offboard_t = self.clock.now()
+
+    async def hold(self) -> None:
+        self.calls.append("hold")
+        self._advance()
+        self.mode = Mode.HOLD
+
+    async def land(self) -> None:
+        self.calls.append("land")
+        self._advance()
+        self.mode = Mode.LAND
+
+    async def return_to_launch(self) -> None:
+        self.calls.append("rtl")
+        self._advance()
+        self.mode = Mode.LAND
+
+    def emergency_hold(self) -> None:
+        self.emergency_holds += 1
+
+    def statustexts_since(self, index: int) -> list[str]:
+        return self.texts[index:]
+
+    async def close(self) -> None:
+        self.calls.append("close")
+
+
+def empty_scan(n_beams: int = 36, range_max_m: float = 10.0) -> Scan:
+    """A scan with no return in any direction."""
+    return Scan(
+        timestamp_s=0.0,
+        angle_min_rad=-math.pi,
+        angle_increment_rad=2 * math.pi / n_beams,
+        range_min_m=0.1,
+        range_max_m=range_max_m,
+        ranges_m=np.full(n_beams, np.inf),
+    )
+
+
+class FakeScans:
+    """Always-fresh empty scans, until ``silent_from_s`` (clock time) if set."""
+
+    def __init__(self, clock: FakeClock, silent_from_s: float | None = None) -> None:
+        self.clock = clock
+        self.silent_from_s = silent_from_s
+        self._last: ScanReading | None = None
+        self._seq = 0
+
+    def latest(self) -> ScanReading | None:
+        now = self.clock.now()
+        if self.silent_from_s is not None and now >= self.silent_from_s:
+            return self._last
+        self._seq += 1
+        self._last = ScanReading(empty_scan(), self._seq, now)
+        return self._last
+
+    def silence(self) -> None:
+        self.silent_from_s = self.clock.now()
+
+
+def copy_with(tel: Telemetry, **changes: object) -> Telemetry:
+    return replace(tel, **changes)  # type: ignore[arg-type]

@@ -1,0 +1,204 @@
+"""The executor state machine against the fake autopilot and a virtual clock."""
+
+from __future__ import annotations
+
+import asyncio
+import threading
+from typing import Any
+
+import numpy as np
+import pytest
+from conftest import make_mission
+
+from coaa_offboard.app.autopilot import Mode
+from coaa_offboard.app.executor import (
+    Executor,
+    ExecutorConfig,
+    FlightResult,
+    State,
+    make_mission_planner,
+)
+from coaa_offboard.app.fakes import FakeAutopilot, FakeClock, FakeFaults, FakeScans
+from coaa_offboard.core.planner import PlannerOutput, VehicleState2D
+
+WAYPOINTS = "  - {north_m: 15.0, east_m: 0.0}\n  - {north_m: 15.0, east_m: 10.0}"
+
+
+def _config(**kw: Any) -> ExecutorConfig:
+    base: dict[str, Any] = {
+        "altitude_m": 2.5,
+        "planner_deadline_s": 1.0,
+        "planner_stall_abort_s": 2.0,
+        "follow_timeout_s": 60.0,
+    }
+    base.update(kw)
+    return ExecutorConfig(**base)
+
+
+def _fly(
+    faults: FakeFaults | None = None,
+    *,
+    config: dict[str, Any] | None = None,
+    scans_silent_from_s: float | None = None,
+    wrap: Any = None,
+    during: Any = None,
+    end_action: str = "land",
+) -> tuple[FlightResult, FakeAutopilot, Executor]:
+    clock = FakeClock()
+    ap = FakeAutopilot(clock, faults)
+    mission = make_mission(waypoints=WAYPOINTS, end_action=end_action)
+    planner: Any = make_mission_planner(mission, 20.0)
+    if wrap is not None:
+        planner = wrap(planner)
+    scans = FakeScans(
+        clock, None if scans_silent_from_s is None else clock.now() + scans_silent_from_s
+    )
+    cfg = _config(end_action=mission.end_action, **(config or {}))
+    ex = Executor(ap, planner, scans, cfg, clock=clock, watchdog=False)
+
+    async def main() -> FlightResult:
+        async with asyncio.TaskGroup() as tg:
+            if during is not None:
+                tg.create_task(during(ex, ap, clock))
+            return await ex.run()
+
+    result = asyncio.run(asyncio.wait_for(main(), 60.0))
+    return result, ap, ex
+
+
+def test_flies_every_waypoint_then_lands() -> None:
+    result, ap, ex = _fly()
+    assert result.ok, result.message
+    assert result.exit_reason == "mission_complete"
+    assert result.final_state is State.DONE
+    assert (result.waypoints_reached, result.waypoints_total) == (2, 2)
+    assert ap.calls[:4] == ["connect", "wait_healthy", "arm", "takeoff"]
+    assert ap.calls[-1] == "land"
+    assert np.hypot(ap.p[0] - 15.0, ap.p[1] - 10.0) < 1.5
+    assert not ap.armed and ap.p[2] == 0.0
+    # The first setpoint preceded offboard start, and it was a hold.
+    first_t, first = ap.setpoints[0]
+    assert first.hold and first.velocity_ned_m_s is None
+    # Moving commands carried a feed-forward, never more than the bounded lead ahead.
+    moving = [sp for _, sp in ap.setpoints if not sp.hold]
+    assert moving
+    assert all(sp.velocity_ned_m_s is not None for sp in moving)
+    assert result.flight_time_s > 0
+
+
+def test_hold_end_action_switches_to_hold() -> None:
+    result, ap, _ = _fly(end_action="hold")
+    assert result.ok
+    assert ap.calls[-1] == "hold"
+    assert ap.mode is Mode.HOLD and ap.armed
+
+
+def test_arming_denied_is_reported_and_nothing_flies() -> None:
+    result, ap, _ = _fly(FakeFaults(deny_arming=True))
+    assert not result.ok
+    assert result.exit_reason == "arming_denied"
+    assert "ARM" in result.message
+    assert "takeoff" not in ap.calls and ap.setpoints == []
+
+
+def test_offboard_rejected_after_a_first_accepted_ack() -> None:
+    result, ap, _ = _fly(FakeFaults(reject_offboard=True))
+    assert result.exit_reason == "offboard_rejected"
+    assert "currently not available" in result.message
+    assert ap.mode is Mode.HOLD
+
+
+def test_pilot_takeover_is_not_fought() -> None:
+    result, ap, _ = _fly(FakeFaults(pilot_takes_over_after_s=2.0))
+    assert result.exit_reason == "mode_taken_away"
+    assert "POSCTL" in result.message
+    assert ap.mode is Mode.POSCTL
+    assert ap.calls.count("start_offboard") == 1  # no retry
+    assert "hold" not in ap.calls and "land" not in ap.calls
+
+
+def test_link_loss_is_detected() -> None:
+    result, _, _ = _fly(FakeFaults(link_lost_after_s=2.0))
+    assert result.exit_reason == "link_lost"
+    assert "link lost" in result.message
+
+
+def test_sensor_silence_holds_position_then_aborts_with_hold() -> None:
+    result, ap, _ = _fly(scans_silent_from_s=1.0)
+    # Scans stop 1 s after start: FOLLOW holds from 0.5 s later and aborts 5 s later.
+    assert result.exit_reason == "sensor_lost"
+    assert "no scan for 5." in result.message
+    assert ap.calls[-1] == "hold"
+    silent_s = 1000.0 + 1.0
+    late = [(t, sp) for t, sp in ap.setpoints if t >= silent_s + 0.55]
+    assert late and all(sp.hold for _, sp in late)
+    assert len({sp.position_ned_m for _, sp in late}) <= 2  # one latched hold (+ abort's)
+    assert late[-1][0] - silent_s == pytest.approx(5.0, abs=0.1)
+
+
+def test_stop_request_holds_then_switches_to_hold_within_a_second() -> None:
+    async def stop_when_moving(ex: Executor, ap: FakeAutopilot, clock: FakeClock) -> None:
+        while ex.state is not State.FOLLOW or np.hypot(*ap.v[:2]) < 2.0:
+            await asyncio.sleep(0.001)
+        stop_t = clock.now()
+        ex.request_stop("SIGINT")
+        while "hold" not in ap.calls:
+            await asyncio.sleep(0.001)
+        assert clock.now() - stop_t <= 1.0
+
+    result, ap, _ = _fly(during=stop_when_moving)
+    assert result.exit_reason == "interrupted"
+    assert "SIGINT" in result.message
+    assert ap.mode is Mode.HOLD
+    assert ap.setpoints[-1][1].hold
+
+
+class _HangingPlanner:
+    """Delegates to the real planner; ``step`` blocks while ``hang`` is set."""
+
+    def __init__(self, inner: Any) -> None:
+        self._inner = inner
+        self.hang = threading.Event()
+        self.release = threading.Event()
+
+    def __getattr__(self, name: str) -> Any:
+        return getattr(self._inner, name)
+
+    @property
+    def done(self) -> bool:
+        return bool(self._inner.done)
+
+    def step(self, state: VehicleState2D, scan: Any, now_s: float) -> PlannerOutput:
+        if self.hang.is_set():
+            self.release.wait(10.0)
+        out: PlannerOutput = self._inner.step(state, scan, now_s)
+        return out
+
+
+def test_planner_hang_holds_position_then_aborts() -> None:
+    box: dict[str, _HangingPlanner] = {}
+
+    def wrap(p: Any) -> Any:
+        box["p"] = _HangingPlanner(p)
+        return box["p"]
+
+    async def hang_when_moving(ex: Executor, ap: FakeAutopilot, clock: FakeClock) -> None:
+        while ex.state is not State.FOLLOW or np.hypot(*ap.v[:2]) < 2.0:
+            await asyncio.sleep(0.001)
+        box["p"].hang.set()
+
+    try:
+        result, ap, _ = _fly(wrap=wrap, during=hang_when_moving)
+    finally:
+        box["p"].release.set()
+    assert result.exit_reason == "planner_stalled"
+    assert ap.calls[-1] == "hold"
+    assert ap.setpoints[-1][1].hold
+    assert np.hypot(*ap.v[:2]) < 0.5
+
+
+def test_config_validation() -> None:
+    with pytest.raises(ValueError, match="rate_hz"):
+        ExecutorConfig(altitude_m=3.0, rate_hz=80.0)
+    with pytest.raises(ValueError, match="watchdog"):
+        ExecutorConfig(altitude_m=3.0, rate_hz=5.0, watchdog_deadline_s=0.15)
