@@ -24,6 +24,15 @@ from coaa_offboard.core.planner import PlannerOutput, VehicleState2D
 WAYPOINTS = "  - {north_m: 15.0, east_m: 0.0}\n  - {north_m: 15.0, east_m: 10.0}"
 
 
+async def _until(predicate: Any, timeout_s: float = 30.0) -> None:
+    """Poll ``predicate`` every real millisecond (the tests' virtual time runs meanwhile)."""
+    for _ in range(int(timeout_s / 0.001)):
+        if predicate():
+            return
+        await asyncio.sleep(0.001)
+    raise AssertionError("condition not reached")
+
+
 def _config(**kw: Any) -> ExecutorConfig:
     base: dict[str, Any] = {
         "altitude_m": 2.5,
@@ -67,7 +76,7 @@ def _fly(
 
 
 def test_flies_every_waypoint_then_lands() -> None:
-    result, ap, ex = _fly()
+    result, ap, _ = _fly()
     assert result.ok, result.message
     assert result.exit_reason == "mission_complete"
     assert result.final_state is State.DONE
@@ -77,7 +86,7 @@ def test_flies_every_waypoint_then_lands() -> None:
     assert np.hypot(ap.p[0] - 15.0, ap.p[1] - 10.0) < 1.5
     assert not ap.armed and ap.p[2] == 0.0
     # The first setpoint preceded offboard start, and it was a hold.
-    first_t, first = ap.setpoints[0]
+    _, first = ap.setpoints[0]
     assert first.hold and first.velocity_ned_m_s is None
     # Moving commands carried a feed-forward, never more than the bounded lead ahead.
     moving = [sp for _, sp in ap.setpoints if not sp.hold]
@@ -138,12 +147,10 @@ def test_sensor_silence_holds_position_then_aborts_with_hold() -> None:
 
 def test_stop_request_holds_then_switches_to_hold_within_a_second() -> None:
     async def stop_when_moving(ex: Executor, ap: FakeAutopilot, clock: FakeClock) -> None:
-        while ex.state is not State.FOLLOW or np.hypot(*ap.v[:2]) < 2.0:
-            await asyncio.sleep(0.001)
+        await _until(lambda: ex.state is State.FOLLOW and np.hypot(*ap.v[:2]) >= 2.0)
         stop_t = clock.now()
         ex.request_stop("SIGINT")
-        while "hold" not in ap.calls:
-            await asyncio.sleep(0.001)
+        await _until(lambda: "hold" in ap.calls)
         assert clock.now() - stop_t <= 1.0
 
     result, ap, _ = _fly(during=stop_when_moving)
@@ -183,8 +190,7 @@ def test_planner_hang_holds_position_then_aborts() -> None:
         return box["p"]
 
     async def hang_when_moving(ex: Executor, ap: FakeAutopilot, clock: FakeClock) -> None:
-        while ex.state is not State.FOLLOW or np.hypot(*ap.v[:2]) < 2.0:
-            await asyncio.sleep(0.001)
+        await _until(lambda: ex.state is State.FOLLOW and np.hypot(*ap.v[:2]) >= 2.0)
         box["p"].hang.set()
 
     try:
