@@ -797,11 +797,13 @@ class Executor:
         self.recorder.event(now, "stop_requested", reason=self._stop_reason)
         self._hold_point = None
         sp = self._hold_here(tel, "stop")
-        deadline = now + 0.5
+        deadline = now + 0.3
         while self.clock.now() < deadline:
             await self._send(sp)
             await self.clock.sleep(self.config.period_s)
+        self.recorder.event(self.clock.now(), "stop_switch", action=self.config.stop_action)
         await self._switch(self.config.stop_action)
+        self.recorder.event(self.clock.now(), "stop_switched", action=self.config.stop_action)
         raise Interrupted(
             f"{self._stop_reason}: stopped and switched to {self.config.stop_action.upper()}"
         )

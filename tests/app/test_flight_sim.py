@@ -1,0 +1,195 @@
+"""Whole flights through real MAVSDK against the mock PX4, scans over real Zenoh.
+
+Every assertion about what the vehicle did reads the mock's ground truth.
+"""
+
+from __future__ import annotations
+
+import json
+import threading
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from conftest import make_mission
+from simflight import fly_sim, open_world, until
+
+from coaa_offboard.app.executor import Executor, State, make_mission_planner
+from coaa_offboard.app.sim_stack import SimStack
+from coaa_offboard.core.planner import PlannerOutput
+from coaa_offboard.mock import Px4Mode
+
+FAST = "  - {north_m: 110.0, east_m: 0.0}"
+
+
+def _min_speed(truth: Any, t0: float, t1: float) -> float:
+    t = np.asarray(truth.t)
+    v = np.asarray(truth.speed)
+    return float(v[(t >= t0) & (t <= t1)].min())
+
+
+def _speed(stack: SimStack) -> float:
+    assert stack.mock is not None
+    return float(np.hypot(*stack.mock.velocity_ned_m_s[:2]))
+
+
+def test_short_mission_flies_to_the_end_around_an_obstacle(tmp_path: Path) -> None:
+    mission = make_mission(
+        waypoints="  - {north_m: 8.0, east_m: 3.0}\n  - {north_m: 20.0, east_m: 0.0}",
+        v_max=4.0,
+    )
+    world = open_world(40.0, 20.0, discs=((14.0, 0.5, 1.5),))
+    out, truth, stack, _ = fly_sim(mission, tmp_path / "f1", world=world)
+    s = out.summary
+    assert out.result.ok, out.result.message
+    assert out.exit_code == 0
+    assert s["exit_reason"] == "mission_complete"
+    assert (s["waypoints_reached"], s["waypoints_total"]) == (2, 2)
+    assert s["collisions"] == 0 and s["min_clearance_m"] > 0.4
+    nominal_ms = 1000.0 / 20.0
+    assert s["setpoint_interval"]["p50_ms"] < 1.2 * nominal_ms
+    assert s["setpoint_interval"]["p99_ms"] <= 2.0 * nominal_ms
+    # Truth: it ended on the ground near the target, disarmed.
+    end = np.asarray(truth.p[-1])
+    assert np.hypot(end[0] - 20.0, end[1]) < 1.5 and end[2] > -0.2
+    assert stack.mock is not None and not stack.mock.armed
+    # The products exist; the learned map saw the obstacle and serves a second flight.
+    for name in ("summary.json", "flight.jsonl", "learned_map.png", "learned_map.yaml"):
+        assert (tmp_path / "f1" / name).is_file()
+    assert json.loads((tmp_path / "f1" / "summary.json").read_text()) == s
+    second = make_mission_planner(mission, 20.0, prior_map=tmp_path / "f1" / "learned_map.yaml")
+    spec = second.grid.spec
+    i, j = np.nonzero(second.grid.occupied)
+    n, e = spec.cell_to_world(i, j)
+    assert i.size > 0
+    assert np.min(np.hypot(n - 14.0, e - 0.5)) < 2.0  # the disc, where it is
+
+
+def test_arming_denied(tmp_path: Path) -> None:
+    mission = make_mission()
+
+    def deny(stack: SimStack) -> None:
+        assert stack.mock is not None
+        stack.mock.deny_arming()
+
+    out, truth, stack, _ = fly_sim(mission, tmp_path, before=deny)
+    assert out.result.exit_reason == "arming_denied"
+    assert out.exit_code == 1
+    assert "arming denied" in out.result.message.lower()
+    assert stack.mock is not None and not stack.mock.armed
+    assert max(-p[2] for p in truth.p) < 0.05  # never left the ground
+
+
+def test_offboard_rejected(tmp_path: Path) -> None:
+    mission = make_mission()
+
+    def reject(stack: SimStack) -> None:
+        assert stack.mock is not None
+        stack.mock.reject_offboard()
+
+    out, truth, stack, _ = fly_sim(mission, tmp_path, before=reject)
+    assert out.result.exit_reason == "offboard_rejected"
+    assert "not available" in out.result.message
+    assert stack.mock is not None and stack.mock.mode is not Px4Mode.OFFBOARD
+    assert max(np.hypot(p[0], p[1]) for p in truth.p) < 1.0  # no horizontal flight
+
+
+def test_stop_request_mid_flight_holds_then_hold_mode_within_1s(tmp_path: Path) -> None:
+    mission = make_mission(waypoints=FAST, v_max=5.0, cruise=4.0)
+    marks: dict[str, float] = {}
+
+    async def stop(ex: Executor, stack: SimStack) -> None:
+        await until(lambda: ex.state is State.FOLLOW and _speed(stack) > 3.0)
+        marks["stop"] = time.monotonic()
+        ex.request_stop("SIGINT")  # what the SIGINT handler calls
+        assert stack.mock is not None
+        mock = stack.mock
+        await until(lambda: mock.mode is Px4Mode.HOLD, 5.0)
+        marks["hold"] = time.monotonic()
+
+    out, truth, _, _ = fly_sim(mission, tmp_path, during=stop)
+    assert out.result.exit_reason == "interrupted" and out.exit_code == 130
+    assert "SIGINT" in out.result.message
+    events = [
+        (e["name"], round(e["t_s"] - marks["stop"], 3))
+        for e in map(json.loads, (tmp_path / "flight.jsonl").read_text().splitlines())
+        if e["type"] == "event" and e["name"].startswith("stop")
+    ]
+    assert marks["hold"] - marks["stop"] < 1.0 + 0.1, events  # + truth polling
+    p0 = truth.at(marks["stop"])
+    assert truth.max_distance_from(p0, marks["stop"], truth.t[-1]) < 6.0
+    assert truth.speed[-1] < 1.5  # braking in HOLD, not flying on at 3+ m/s
+
+
+class _HangingPlanner:
+    def __init__(self, inner: Any) -> None:
+        self._inner = inner
+        self.hang = threading.Event()
+        self.release = threading.Event()
+
+    def __getattr__(self, name: str) -> Any:
+        return getattr(self._inner, name)
+
+    @property
+    def done(self) -> bool:
+        return bool(self._inner.done)
+
+    def step(self, state: Any, scan: Any, now_s: float) -> PlannerOutput:
+        if self.hang.is_set():
+            self.release.wait(30.0)
+        out: PlannerOutput = self._inner.step(state, scan, now_s)
+        return out
+
+
+def test_planner_freeze_at_5_m_s_stops_within_4_m(tmp_path: Path) -> None:
+    mission = make_mission(waypoints=FAST, v_max=5.0, cruise=5.0)
+    box: dict[str, Any] = {}
+
+    def wrap(p: Any) -> Any:
+        box["p"] = _HangingPlanner(p)
+        return box["p"]
+
+    async def freeze(ex: Executor, stack: SimStack) -> None:
+        await until(lambda: ex.state is State.FOLLOW and _speed(stack) >= 4.5)
+        box["t"] = time.monotonic()
+        box["v"] = _speed(stack)
+        box["p"].hang.set()
+
+    try:
+        out, truth, _, _ = fly_sim(mission, tmp_path, wrap_planner=wrap, during=freeze)
+    finally:
+        box["p"].release.set()
+    assert out.result.exit_reason == "planner_stalled"
+    t0 = box["t"]
+    p0 = truth.at(t0)
+    d = truth.max_distance_from(p0, t0, truth.t[-1])
+    print(f"planner freeze at {box['v']:.2f} m/s: max distance {d:.2f} m")
+    assert box["v"] >= 4.5
+    assert d <= 4.0
+    assert _min_speed(truth, t0 + 0.5, truth.t[-1]) < 0.3  # came to rest
+
+
+def test_event_loop_freeze_at_5_m_s_stops_within_4_m(tmp_path: Path) -> None:
+    mission = make_mission(waypoints=FAST, v_max=5.0, cruise=5.0)
+    box: dict[str, Any] = {}
+
+    async def freeze(ex: Executor, stack: SimStack) -> None:
+        await until(lambda: ex.state is State.FOLLOW and _speed(stack) >= 4.5)
+        box["v"] = _speed(stack)
+        time.sleep(3.0)  # noqa: ASYNC251 - the point: the whole loop freezes
+
+    out, truth, _, ex = fly_sim(mission, tmp_path, during=freeze)
+    assert out.result.exit_reason == "loop_frozen"
+    assert ex.watchdog is not None
+    trip = next(t for t in ex.watchdog.trips if t.frozen_s > 2.0)
+    t0 = trip.last_fresh_s
+    p0 = truth.at(t0)
+    d = truth.max_distance_from(p0, t0, t0 + 3.0)
+    print(
+        f"loop freeze at {box['v']:.2f} m/s: hold after {trip.tripped_s - t0:.3f} s, "
+        f"max distance {d:.2f} m"
+    )
+    assert box["v"] >= 4.5
+    assert d <= 4.0
+    assert _min_speed(truth, t0 + 0.5, t0 + 2.9) < 0.3  # at rest before the loop woke up
