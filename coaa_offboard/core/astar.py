@@ -26,16 +26,18 @@ Why numba: a plain ``heapq`` A* in Python takes about 0.8 s per 512x512 replan, 
 to replan in flight. Compiled libraries (pyastar2d, tcod) each bring their own diagonal,
 corner-cutting and cost semantics, which differ from the ones above. ``numba.njit`` gives
 exactly these semantics at compiled speed. ``cache=True`` stores the machine code next to
-this file so only the first run on a machine pays the compile time. The search itself keeps
-everything in preallocated numpy arrays: a flattened grid padded with one blocked border
-(no bounds checks), a binary heap in parallel arrays with lazy deletion, a closed flag and a
-parent array.
+this file so only the first run on a machine pays the compile time; ``nogil=True`` lets a
+replan on an executor thread run without holding up the event loop. The search itself keeps
+everything in numpy work arrays reused between calls (one set per thread): a flattened cost
+grid padded with one blocked border (no bounds checks), an indexed binary heap with
+decrease-key (no stale entries), a heap-position/closed array and a parent array.
 """
 
 from __future__ import annotations
 
 import enum
 import math
+import threading
 from dataclasses import dataclass
 
 import numpy as np
@@ -111,7 +113,16 @@ def _octile(ai: int, aj: int) -> float:
     return aj + (SQRT2 - 1.0) * ai
 
 
-@njit(cache=True)
+# Neighbour order N, S, W, E, then the diagonals (the order breaks ties, so it is fixed).
+_OFF_I = np.array([-1, 1, 0, 0, -1, -1, 1, 1], dtype=np.int64)
+_OFF_J = np.array([0, 0, -1, 1, -1, 1, -1, 1], dtype=np.int64)
+_STEP = np.array([1.0, 1.0, 1.0, 1.0, SQRT2, SQRT2, SQRT2, SQRT2])
+_CELL_MASK = np.int64(0xFFFFFFFF)
+_UNSEEN = np.int32(-1)
+_CLOSED = np.int32(-2)
+
+
+@njit(cache=True, nogil=True)
 def _search(
     blocked: NDArray[np.bool_],
     cost: NDArray[np.float64],
@@ -122,93 +133,97 @@ def _search(
     sj: int,
     gi: int,
     gj: int,
+    cost_p: NDArray[np.float64],
+    pos: NDArray[np.int32],
+    g: NDArray[np.float64],
+    parent: NDArray[np.int32],
+    hf: NDArray[np.float64],
+    hg: NDArray[np.float64],
+    ht: NDArray[np.int64],
 ) -> tuple[NDArray[np.int64], float, int]:
     """A* on a ``rows x cols`` grid; returns (flat path in the unpadded grid, cost, expansions).
 
-    The path is empty if the goal is unreachable. Works on a copy padded with one blocked
-    cell on every side, so neighbour indices never leave the array.
+    The path is empty if the goal is unreachable. Works on a copy of the cost padded with
+    one blocked cell on every side, so neighbour indices never leave the array; a blocked
+    cell has cost ``inf``. The last seven arguments are work arrays of at least
+    ``(rows + 2) * (cols + 2)`` elements (:class:`_Workspace`); their contents are ignored.
+
+    The heap code is written out inline, and no array is ever reassigned: helper calls or
+    a growing heap make numba reference-count the arrays (atomic increments) in the inner
+    loop, which took half the run time.
     """
     w = cols + 2
     n = (rows + 2) * w
-    wall = np.ones(n, dtype=np.bool_)
-    cost_p = np.ones(n, dtype=np.float64)
+    inf = np.inf
+    # pos[cell]: index in the heap, _UNSEEN or _CLOSED.
+    cost_p[: w + 1] = inf
+    pos[: w + 1] = _UNSEEN
     for i in range(rows):
         base = (i + 1) * w + 1
         for j in range(cols):
-            wall[base + j] = blocked[i, j]
-        if use_cost:
-            for j in range(cols):
+            if blocked[i, j]:
+                cost_p[base + j] = inf
+            elif use_cost:
                 cost_p[base + j] = cost[i, j]
+            else:
+                cost_p[base + j] = 1.0
+            pos[base + j] = _UNSEEN
+        cost_p[base + cols] = inf  # east border, then west border of the next row
+        cost_p[base + cols + 1] = inf
+        pos[base + cols] = _UNSEEN
+        pos[base + cols + 1] = _UNSEEN
+    cost_p[n - w :] = inf
+    pos[n - w :] = _UNSEEN
 
-    # Neighbour order: N, S, W, E, then the diagonals; (di, dj) for each offset.
-    di = np.array([-1, 1, 0, 0, -1, -1, 1, 1], dtype=np.int64)
-    dj = np.array([0, 0, -1, 1, -1, 1, -1, 1], dtype=np.int64)
-    off = di * w + dj
-    step = np.array([1.0, 1.0, 1.0, 1.0, SQRT2, SQRT2, SQRT2, SQRT2])
-
-    g = np.full(n, np.inf)
-    parent = np.full(n, -1, dtype=np.int32)
-    closed = np.zeros(n, dtype=np.bool_)
-
-    # Binary heap in parallel arrays: key (f, g) side by side for locality, and a tag
-    # packing (insertion counter << 32 | cell) so one int64 gives both the last tie-break
-    # and the cell. Stale entries stay in the heap and are skipped when popped.
-    cap = 4096
-    hfg = np.empty((cap, 2), dtype=np.float64)
-    htag = np.empty(cap, dtype=np.int64)
-    mask = np.int64(0xFFFFFFFF)
+    # g and parent are valid where pos != _UNSEEN (parent: except at the start).
+    # Indexed binary heap in parallel arrays with decrease-key: at most one entry per cell,
+    # so no stale entries and a fixed capacity. The tag packs (push counter << 32 | cell):
+    # one int64 gives both the last tie-break and the cell. A cell whose g improves gets a
+    # new counter, exactly as if it had been pushed again, so cells are expanded in the
+    # same order as with a lazy-deletion heap.
 
     start = (si + 1) * w + (sj + 1)
     goal = (gi + 1) * w + (gj + 1)
     g[start] = 0.0
-    ai0 = abs(si - gi)
-    aj0 = abs(sj - gj)
-    hfg[0, 0] = _octile(ai0, aj0)
-    hfg[0, 1] = 0.0
-    htag[0] = start
+    hf[0] = _octile(abs(si - gi), abs(sj - gj))
+    hg[0] = 0.0
+    ht[0] = start
+    pos[start] = 0
     size = 1
     counter = 1
     expansions = 0
     found = False
+    gi1 = gi + 1
+    gj1 = gj + 1
 
     while size > 0:
-        cur = htag[0] & mask
-        cur_g = hfg[0, 1]
+        cur = ht[0] & _CELL_MASK
+        cur_g = hg[0]
+        pos[cur] = _CLOSED
         size -= 1
         if size > 0:
-            # Bottom-up sift (Floyd): move the hole down to a leaf along the smaller
-            # child, one comparison per level, then sift the last entry up from there.
+            # Sift the last entry down from the root.
+            ef = hf[size]
+            eg = hg[size]
+            et = ht[size]
             k = 0
             child = 1
             while child < size:
                 r = child + 1
-                if r < size and _before(
-                    hfg[r, 0], hfg[r, 1], htag[r], hfg[child, 0], hfg[child, 1], htag[child]
-                ):
+                if r < size and _before(hf[r], hg[r], ht[r], hf[child], hg[child], ht[child]):
                     child = r
-                hfg[k, 0] = hfg[child, 0]
-                hfg[k, 1] = hfg[child, 1]
-                htag[k] = htag[child]
+                if not _before(hf[child], hg[child], ht[child], ef, eg, et):
+                    break
+                hf[k] = hf[child]
+                hg[k] = hg[child]
+                ht[k] = ht[child]
+                pos[ht[k] & _CELL_MASK] = k
                 k = child
                 child = 2 * k + 1
-            lf = hfg[size, 0]
-            lg = hfg[size, 1]
-            lt = htag[size]
-            while k > 0:
-                p = (k - 1) >> 1
-                if not _before(lf, lg, lt, hfg[p, 0], hfg[p, 1], htag[p]):
-                    break
-                hfg[k, 0] = hfg[p, 0]
-                hfg[k, 1] = hfg[p, 1]
-                htag[k] = htag[p]
-                k = p
-            hfg[k, 0] = lf
-            hfg[k, 1] = lg
-            htag[k] = lt
-
-        if closed[cur] or cur_g > g[cur]:
-            continue  # stale entry (lazy deletion)
-        closed[cur] = True
+            hf[k] = ef
+            hg[k] = eg
+            ht[k] = et
+            pos[et & _CELL_MASK] = k
         expansions += 1
         if cur == goal:
             found = True
@@ -217,43 +232,61 @@ def _search(
         ci = cur // w
         cj = cur - ci * w
         for d in range(8):
-            nb = cur + off[d]
-            if wall[nb] or closed[nb]:
+            nb = cur + _OFF_I[d] * w + _OFF_J[d]
+            c = cost_p[nb]
+            if c == inf:
+                continue  # blocked
+            p = pos[nb]
+            if p == _CLOSED:
                 continue
-            if d >= 4 and (wall[cur + di[d] * w] or wall[cur + dj[d]]):
+            if d >= 4 and (cost_p[cur + _OFF_I[d] * w] == inf or cost_p[cur + _OFF_J[d]] == inf):
                 continue  # Corner cutting is forbidden.
-            ng = cur_g + step[d] * cost_p[nb]
-            if ng >= g[nb]:
+            ng = cur_g + _STEP[d] * c
+            if p != _UNSEEN and ng >= g[nb]:
                 continue
             g[nb] = ng
             parent[nb] = cur
             # Octile heuristic (padding shifts both coordinates by one, so it cancels).
-            ai = abs(ci + di[d] - (gi + 1))
-            aj = abs(cj + dj[d] - (gj + 1))
-            nf = ng + _octile(ai, aj)
-            nt = (np.int64(counter) << 32) | nb
+            ef = ng + _octile(abs(ci + _OFF_I[d] - gi1), abs(cj + _OFF_J[d] - gj1))
+            eg = ng
+            et = (np.int64(counter) << 32) | nb
             counter += 1
-            if size == cap:
-                cap *= 2
-                hfg2 = np.empty((cap, 2), dtype=np.float64)
-                htag2 = np.empty(cap, dtype=np.int64)
-                hfg2[:size] = hfg[:size]
-                htag2[:size] = htag[:size]
-                hfg = hfg2
-                htag = htag2
-            k = size
-            size += 1
-            while k > 0:
-                p = (k - 1) >> 1
-                if not _before(nf, ng, nt, hfg[p, 0], hfg[p, 1], htag[p]):
-                    break
-                hfg[k, 0] = hfg[p, 0]
-                hfg[k, 1] = hfg[p, 1]
-                htag[k] = htag[p]
+            if p == _UNSEEN:
+                k = size
+                size += 1
+            else:
                 k = p
-            hfg[k, 0] = nf
-            hfg[k, 1] = ng
-            htag[k] = nt
+            # Sift up (a new entry, or an improved one: f never increases) ...
+            k0 = k
+            while k > 0:
+                q = (k - 1) >> 1
+                if not _before(ef, eg, et, hf[q], hg[q], ht[q]):
+                    break
+                hf[k] = hf[q]
+                hg[k] = hg[q]
+                ht[k] = ht[q]
+                pos[ht[k] & _CELL_MASK] = k
+                k = q
+            if k == k0 and p != _UNSEEN:
+                # ... or down: f may round to its old value while g drops and the counter
+                # grows, which makes the entry later in the order than before.
+                child = 2 * k + 1
+                while child < size:
+                    r = child + 1
+                    if r < size and _before(hf[r], hg[r], ht[r], hf[child], hg[child], ht[child]):
+                        child = r
+                    if not _before(hf[child], hg[child], ht[child], ef, eg, et):
+                        break
+                    hf[k] = hf[child]
+                    hg[k] = hg[child]
+                    ht[k] = ht[child]
+                    pos[ht[k] & _CELL_MASK] = k
+                    k = child
+                    child = 2 * k + 1
+            hf[k] = ef
+            hg[k] = eg
+            ht[k] = et
+            pos[nb] = k
 
     if not found:
         return np.empty(0, dtype=np.int64), np.inf, expansions
@@ -273,6 +306,52 @@ def _search(
 
 
 # --------------------------------------------------------------------------- public API
+
+
+class _Workspace(threading.local):
+    """Work arrays of :func:`_search`, kept between calls, one set per thread.
+
+    Fresh multi-megabyte arrays cost a page fault per 4 KiB page on every call (about a
+    fifth of a 512 x 512 search). Thread-local, so concurrent replans on executor threads
+    never share them; a search never calls back into Python, so it cannot re-enter.
+    """
+
+    def __init__(self) -> None:
+        self.size = -1
+        self.grow(0)
+
+    def grow(self, n: int) -> None:
+        self.size = n
+        self.cost_p = np.empty(n, dtype=np.float64)
+        self.pos = np.empty(n, dtype=np.int32)
+        self.g = np.empty(n, dtype=np.float64)
+        self.parent = np.empty(n, dtype=np.int32)
+        self.hf = np.empty(n, dtype=np.float64)
+        self.hg = np.empty(n, dtype=np.float64)
+        self.ht = np.empty(n, dtype=np.int64)
+
+    def arrays(
+        self,
+    ) -> tuple[
+        FloatArray,
+        NDArray[np.int32],
+        FloatArray,
+        NDArray[np.int32],
+        FloatArray,
+        FloatArray,
+        IntArray,
+    ]:
+        return self.cost_p, self.pos, self.g, self.parent, self.hf, self.hg, self.ht
+
+
+_WORKSPACE = _Workspace()
+
+
+def _workspace(n: int) -> _Workspace:
+    """This thread's work arrays, grown to at least ``n`` cells."""
+    if _WORKSPACE.size < n:
+        _WORKSPACE.grow(n)
+    return _WORKSPACE
 
 
 def _no_path(reason: str, expansions: int = 0) -> AStarResult:
@@ -347,7 +426,10 @@ def astar(
     if grid[gi, gj]:
         return _no_path(f"goal {(gi, gj)} is blocked")
 
-    flat, total, expansions = _search(grid, cost, use_cost, rows, cols, si, sj, gi, gj)
+    work = _workspace((rows + 2) * (cols + 2))
+    flat, total, expansions = _search(
+        grid, cost, use_cost, rows, cols, si, sj, gi, gj, *work.arrays()
+    )
     if flat.size == 0:
         return _no_path(f"goal {(gi, gj)} is unreachable from start {(si, sj)}", int(expansions))
     path = np.stack([flat // cols, flat % cols], axis=1).astype(np.int64)
@@ -405,7 +487,7 @@ def danger_cost(
 _BOUNDED_EDT_MAX_CELLS = 32
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _layers(
     d2: NDArray[np.int32] | NDArray[np.int64],
     exact2: int,

@@ -30,7 +30,7 @@ Int32Array = NDArray[np.int32]
 Int64Array = NDArray[np.int64]
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _column_pass(occupied: NDArray[np.bool_], cap: int) -> Int32Array:
     """Vertical distance [cells] to the nearest occupied cell in the same column, <= cap.
 
@@ -53,7 +53,7 @@ def _column_pass(occupied: NDArray[np.bool_], cap: int) -> Int32Array:
     return col
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _bounded(occupied: NDArray[np.bool_], max_cells: int) -> Int32Array:
     rows, cols = occupied.shape
     cap = max_cells + 1  # a column distance of cap means "farther than max_cells"
@@ -78,7 +78,7 @@ def _bounded(occupied: NDArray[np.bool_], max_cells: int) -> Int32Array:
     return out
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _full(occupied: NDArray[np.bool_]) -> Int64Array:
     rows, cols = occupied.shape
     big = rows + cols + 1  # farther than any cell of the grid

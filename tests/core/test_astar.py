@@ -290,3 +290,18 @@ def test_reference_on_larger_grids(seed: int, weight: float) -> None:
         check_path(blocked, (0, 0), (39, 39), r.path)
     else:
         assert r.status is PathStatus.NO_PATH
+
+
+def test_concurrent_searches_match_serial() -> None:
+    """Work arrays are per thread: searches on executor threads do not disturb each other."""
+    from concurrent.futures import ThreadPoolExecutor
+
+    scenes = [benchmark_grid(size, seed) for size, seed in ((64, 0), (96, 1), (48, 2), (128, 3))]
+    costs = [danger_cost(b, 0.5, 4.0, 3.0) for b, _, _ in scenes]
+    serial = [astar(b, s, g, c) for (b, s, g), c in zip(scenes, costs, strict=True)]
+    jobs = [i % len(scenes) for i in range(24)]
+    with ThreadPoolExecutor(max_workers=4) as pool:
+        results = list(pool.map(lambda i: astar(*scenes[i], costs[i]), jobs))
+    for i, r in zip(jobs, results, strict=True):
+        np.testing.assert_array_equal(r.path, serial[i].path)
+        assert (r.cost, r.expansions) == (serial[i].cost, serial[i].expansions)
