@@ -9,8 +9,9 @@ perceives within the observation radius R_OBS, so that M_L -> M_G as the vehicle
 * max-range returns only free space, and nothing beyond R_OBS is touched.
 
 A cell is *occupied* above ``occupied_threshold``, *unknown* if never observed, else *free*.
-Integration is vectorised: all beams are sampled at once at half-cell steps inside a local
-window around the sensor, so the cost is one set of numpy operations per scan.
+Integration is one compiled call per scan: all beams are sampled at half-cell steps inside
+a local window around the sensor (:func:`coaa_offboard.core.raster.mark_samples`), then the
+window is applied to the map with numpy.
 Grid convention: :mod:`coaa_offboard.core.gridspec`.
 """
 
@@ -23,6 +24,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from coaa_offboard.core.gridspec import GridSpec
+from coaa_offboard.core.raster import mark_samples
 from coaa_offboard.core.scan import Scan
 
 
@@ -121,14 +123,11 @@ class OccupancyGrid:
         hit_mask = np.zeros((size, size), dtype=bool)
         free_mask = np.zeros((size, size), dtype=bool)
 
-        step = 0.5 * res
-        n_samples = int(np.ceil(reach_m / step))
-        t = (np.arange(n_samples, dtype=np.float64) + 0.5) * step  # sample distances
-        inside = t[None, :] < free_len[:, None]
-        pn = sn + dn[:, None] * t[None, :]
-        pe = se + de[:, None] * t[None, :]
-        fi, fj = self.spec.world_to_cell(pn[inside], pe[inside])
-        free_mask[fi - i0, fj - j0] = True
+        # Cells under points every half cell along each beam (compiled, all beams in one
+        # call); the end cell of a hit is taken back below.
+        x0 = (sn - self.spec.origin_n_m) / res - i0
+        y0 = (se - self.spec.origin_e_m) / res - j0
+        mark_samples(free_mask, x0, y0, dn, de, free_len / res, 0.5)
 
         if np.any(is_hit):
             hn = sn + dn[is_hit] * r[is_hit]

@@ -21,6 +21,8 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import NDArray
 
+from coaa_offboard.core.raster import segment_hits
+
 FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.int64]
 
@@ -52,12 +54,27 @@ def segment_cells(p0: FloatArray, p1: FloatArray) -> IntArray:
 
 
 def segment_is_free(blocked: NDArray[np.bool_], p0: FloatArray, p1: FloatArray) -> bool:
-    """True if the segment (cell units) crosses no blocked cell; outside the grid is free."""
-    cells = segment_cells(p0, p1)
+    """True if the segment (cell units) crosses no blocked cell; outside the grid is free.
+
+    Compiled traversal (:func:`coaa_offboard.core.raster.segment_hits`); it visits every cell
+    :func:`segment_cells` lists (tested), so it is at least as strict.
+    """
+    x0, y0, x1, y1 = float(p0[0]), float(p0[1]), float(p1[0]), float(p1[1])
+    if segment_hits(blocked, x0, y0, x1, y1):
+        return False
     rows, cols = blocked.shape
-    inside = (cells[:, 0] >= 0) & (cells[:, 0] < rows) & (cells[:, 1] >= 0) & (cells[:, 1] < cols)
-    c = cells[inside]
-    return not bool(np.any(blocked[c[:, 0], c[:, 1]]))
+    for px, py in ((x0, y0), (x1, y1)):
+        if px == np.floor(px) and py == np.floor(py):  # an end on a lattice corner
+            ci, cj = int(px), int(py)
+            around = blocked[max(ci - 1, 0) : min(ci + 1, rows), max(cj - 1, 0) : min(cj + 1, cols)]
+            if bool(np.any(around)):
+                return False
+    # A segment lying on a grid line touches the cells on both sides of it.
+    if x0 == x1 and x0 == np.floor(x0) and segment_hits(blocked, x0 - 0.5, y0, x1 - 0.5, y1):
+        return False
+    return not (
+        y0 == y1 and y0 == np.floor(y0) and segment_hits(blocked, x0, y0 - 0.5, x1, y1 - 0.5)
+    )
 
 
 def _residuals(points: FloatArray, a: int, b: int) -> FloatArray:

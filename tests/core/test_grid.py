@@ -129,3 +129,25 @@ def test_mark_occupied_rejects_wrong_shape() -> None:
     grid = _grid()
     with pytest.raises(ValueError, match="shape"):
         grid.mark_occupied(np.zeros((3, 3), dtype=bool))
+
+
+def test_compiled_free_marking_matches_numpy_sampling() -> None:
+    """The compiled kernel marks exactly the cells under points every half cell."""
+    from coaa_offboard.core.raster import mark_samples
+
+    rng = np.random.default_rng(5)
+    for _ in range(50):
+        n_beams = 36
+        x0, y0 = rng.uniform(10, 11, 2)
+        ang = rng.uniform(-np.pi, np.pi, n_beams)
+        length = rng.uniform(0, 9, n_beams)
+        mask = np.zeros((21, 21), dtype=bool)
+        mark_samples(mask, x0, y0, np.cos(ang), np.sin(ang), length, 0.5)
+        ref = np.zeros_like(mask)
+        for a, ln in zip(ang, length, strict=True):
+            t = (np.arange(int(np.ceil(ln / 0.5)) + 1) + 0.5) * 0.5
+            t = t[t < ln]
+            ref[
+                np.floor(x0 + np.cos(a) * t).astype(int), np.floor(y0 + np.sin(a) * t).astype(int)
+            ] = True
+        assert np.array_equal(mask, ref)

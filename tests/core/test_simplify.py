@@ -69,3 +69,25 @@ def test_simplified_astar_paths_are_within_tolerance_and_free(seed: int, tol: fl
     for a, b in itertools.pairwise(keep):
         assert segment_error(pts, int(a), int(b)) <= tol + 1e-12
         assert segment_is_free(blocked, pts[a], pts[b])
+
+
+def test_compiled_check_agrees_with_the_exact_cell_list() -> None:
+    rng = np.random.default_rng(11)
+    for _ in range(3000):
+        blocked = rng.random((12, 12)) < 0.15
+        # Mix arbitrary points with cell centres and lattice points (corner cases).
+        kind = rng.integers(3)
+        if kind == 0:
+            p0, p1 = rng.uniform(0, 12, 2), rng.uniform(0, 12, 2)
+        elif kind == 1:
+            p0, p1 = rng.integers(0, 12, 2) + 0.5, rng.integers(0, 12, 2) + 0.5
+        else:
+            p0, p1 = rng.integers(1, 11, 2).astype(float), rng.integers(1, 11, 2).astype(float)
+        cells = segment_cells(p0, p1)
+        inside = np.all((cells >= 0) & (cells < 12), axis=1)
+        exact_blocked = bool(np.any(blocked[cells[inside, 0], cells[inside, 1]]))
+        if exact_blocked:
+            assert not segment_is_free(blocked, p0, p1), (p0, p1)
+        elif kind != 2:
+            # Off lattice points the traversal visits exactly the listed cells.
+            assert segment_is_free(blocked, p0, p1), (p0, p1)
