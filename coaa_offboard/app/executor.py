@@ -797,7 +797,7 @@ class Executor:
         self.recorder.event(now, "stop_requested", reason=self._stop_reason)
         self._hold_point = None
         sp = self._hold_here(tel, "stop")
-        deadline = now + 0.3
+        deadline = now + 0.7  # brake on the position hold; HOLD itself brakes slowly
         while self.clock.now() < deadline:
             await self._send(sp)
             await self.clock.sleep(self.config.period_s)

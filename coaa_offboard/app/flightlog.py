@@ -28,10 +28,14 @@ def _finite(x: float) -> float | None:
 def interval_stats_ms(times_s: list[float]) -> dict[str, float | None]:
     """p50/p99/max of the intervals between consecutive times [ms]."""
     if len(times_s) < 2:
-        return {"p50_ms": None, "p99_ms": None, "max_ms": None, "count": len(times_s)}
+        return {
+            "p50_ms": None, "p95_ms": None, "p99_ms": None, "max_ms": None,
+            "count": len(times_s),
+        }  # fmt: skip
     d = np.diff(np.asarray(times_s)) * 1000.0
     return {
         "p50_ms": round(float(np.percentile(d, 50)), 2),
+        "p95_ms": round(float(np.percentile(d, 95)), 2),
         "p99_ms": round(float(np.percentile(d, 99)), 2),
         "max_ms": round(float(d.max()), 2),
         "count": int(d.size),

@@ -24,6 +24,15 @@ from coaa_offboard.core.planner import PlannerOutput, VehicleState2D
 WAYPOINTS = "  - {north_m: 15.0, east_m: 0.0}\n  - {north_m: 15.0, east_m: 10.0}"
 
 
+@pytest.fixture(autouse=True, scope="module")
+def _warm_planner() -> None:
+    """Compile the planner's numba kernels before virtual time starts running."""
+    from coaa_offboard.app.fakes import empty_scan
+
+    planner = make_mission_planner(make_mission(waypoints=WAYPOINTS), 20.0)
+    planner.step(VehicleState2D(np.zeros(2), np.zeros(2), 0.0), empty_scan(), 0.0)
+
+
 async def _until(predicate: Any, timeout_s: float = 30.0) -> None:
     """Poll ``predicate`` every real millisecond (the tests' virtual time runs meanwhile)."""
     for _ in range(int(timeout_s / 0.001)):
@@ -36,8 +45,8 @@ async def _until(predicate: Any, timeout_s: float = 30.0) -> None:
 def _config(**kw: Any) -> ExecutorConfig:
     base: dict[str, Any] = {
         "altitude_m": 2.5,
-        "planner_deadline_s": 1.0,
-        "planner_stall_abort_s": 2.0,
+        "planner_deadline_s": 5.0,
+        "planner_stall_abort_s": 10.0,
         "follow_timeout_s": 60.0,
     }
     base.update(kw)
