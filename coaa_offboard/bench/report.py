@@ -344,8 +344,9 @@ def section_navigate(
         "bucket (`--every N --limit K`), so the whole range of path lengths is covered. Each "
         "flight starts at the scenario's start cell centre knowing nothing and ends at its "
         "goal cell centre; it gets 10 x oracle + 60 s. `oracle` = optimal_length x C / V_max "
-        "(V_max 5 m/s). The map is walled by one blocked cell outside its edge (MovingAI "
-        "semantics: the map is all there is).",
+        "(V_max 5 m/s); the ratio columns are over the successful flights only. The map is "
+        "walled by one blocked cell outside its edge (MovingAI semantics: the map is all "
+        "there is).",
         "",
         "**Cell size**: the narrowest passage (a free run between two blocked cells, along "
         "rows or columns) is made at least 5 m wide where 5 m cells suffice: the vehicle is "
