@@ -13,6 +13,7 @@ Subcommands::
     coaa-bench phase1 [--plot DIR] [--json]       factory twice (prior map), estate route
     coaa-bench report [--out FILE] [--figures DIR] [--quick]
                                                   regenerate docs/benchmarks.md from runs
+    coaa-bench fleet [--vehicles 1,2,4,8,10] [--duration-s 40] [--json]  fleet on one Zenoh router
 """
 
 from __future__ import annotations
@@ -31,6 +32,7 @@ _SUBCOMMANDS = {
     "navigate": ("coaa_offboard.bench.navigate_bench", "fly MovingAI scenarios, map unknown"),
     "phase1": ("coaa_offboard.bench.phase1_bench", "factory twice (prior map), estate route"),
     "report": ("coaa_offboard.bench.report", "regenerate docs/benchmarks.md from runs"),
+    "fleet": ("coaa_offboard.bench.fleet_bench", "N simulated vehicles on one Zenoh network"),
 }
 
 

@@ -1,0 +1,750 @@
+"""``coaa-bench fleet``: N simulated vehicles on one Zenoh network (printed figures).
+
+``coaa-bench fleet [--vehicles 1,2,4,8,10] [--duration-s 40] [--json]``
+
+For each N the bench opens one Zenoh **router** (a ``mode: "router"`` session in this
+process, ``tcp/127.0.0.1:PORT``, multicast scouting off) and starts N vehicles. A vehicle is
+two processes:
+
+- a *sim worker* (``python -m coaa_offboard.bench.fleet_bench _sim ...``, this module): a
+  :class:`~coaa_offboard.mock.MockAutopilot` sending MAVLink to ``127.0.0.1:PORT`` and a
+  :class:`~coaa_offboard.sim.rangefinder_node.RangefinderNode` publishing scans of the
+  mission's world on ``coaa/<vehicle>/sensor/scan``, as a Zenoh client of the router;
+- ``coaa-fly MISSION --connect udpin://127.0.0.1:PORT --zenoh-config FILE`` (the real app,
+  ``python -m coaa_offboard.app.cli``), also a client of the router, with a generated mission
+  whose ``sensor.vehicle_id`` is ``uav<k>``.
+
+``coaa-fly --sim`` is not used: it starts its own peer session and takes the vehicle id from
+the mission, so it cannot join a shared router.
+
+Measurement window: it opens when every vehicle's flight log shows the ``follow`` state
+(all vehicles are flying their mission) and lasts ``--duration-s``. Then the bench stops the
+apps with SIGINT (they hold and write ``summary.json``), then the workers, then the router.
+
+- **CPU per vehicle**: utime+stime from ``/proc/<pid>/stat`` of the app and of its sim
+  worker, sampled at both ends of the window, as % of one core.
+- **Setpoint interval**: from the ``command`` lines of each ``flight.jsonl`` inside the window
+  (and ``summary.json``'s whole-flight p99). A *deadline miss* is an interval above 2x the
+  nominal 50 ms.
+- **Scan-to-setpoint latency**: the worker records ``time.monotonic()`` when it publishes each
+  scan (the scan's payload ``timestamp_s`` is on the same clock, offset by the node's start).
+  The app's log times are ``time.monotonic()`` too (one system-wide clock). The app's loop is
+  pipelined: the tick that collects planner output ``i`` (a ``planner`` log line at ``T_i``)
+  starts step ``i+1`` with the newest scan, and that step's command is sent at the first
+  ``command`` line at or after ``T_{i+1}``. A scan published at ``p`` (arriving at ``p + d``,
+  ``d`` the measured router-path transit p50) is taken by the first step starting at
+  ``T_i >= p + d``, unless a newer scan arrived first (then it is counted as superseded).
+  Latency = that command's time - ``p``: publish -> Zenoh -> planner step -> MAVLink send.
+- **Scan messages alone**: :mod:`coaa_offboard.zenoh_io.scan_bench`'s latency and burst
+  throughput, run through the router (client -> router -> client) before the fleet.
+
+All traffic is on 127.0.0.1. Every child runs in its own process group and is stopped and
+reaped before the next N (also on Ctrl-C / SIGTERM); workers also exit by themselves after
+``--max-s`` or when the bench dies.
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import contextlib
+import json
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+from collections.abc import Iterator, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from types import FrameType
+from typing import Any, TextIO
+
+import numpy as np
+import yaml
+
+NOMINAL_RATE_HZ = 20.0
+MISS_FACTOR = 2.0
+DEFAULT_MISSION = Path(__file__).resolve().parents[2] / "missions" / "random_blocks.yaml"
+_CLK_TCK = os.sysconf("SC_CLK_TCK")
+
+
+# ---------------------------------------------------------------------------- helpers
+def proc_cpu_s(pid: int) -> float | None:
+    """utime + stime of ``pid`` from ``/proc/<pid>/stat`` [s]; None if it is gone."""
+    try:
+        text = Path(f"/proc/{pid}/stat").read_text()
+    except OSError:
+        return None
+    fields = text[text.rindex(")") + 2 :].split()
+    return (int(fields[11]) + int(fields[12])) / _CLK_TCK  # fields 14 and 15 of stat(5)
+
+
+def machine_cpu_s() -> tuple[float, float]:
+    """(busy, total) CPU seconds of the whole machine since boot, from ``/proc/stat``."""
+    parts = Path("/proc/stat").read_text().splitlines()[0].split()[1:]
+    ticks = [int(x) for x in parts[:8]]
+    total = sum(ticks)
+    idle = ticks[3] + ticks[4]
+    return (total - idle) / _CLK_TCK, total / _CLK_TCK
+
+
+def _pct(values: Sequence[float], q: float) -> float | None:
+    return round(float(np.percentile(np.asarray(values), q)), 2) if len(values) else None
+
+
+def _client_config(path: Path, router_endpoint: str) -> Path:
+    """A Zenoh JSON5 config: client of the router, loopback only, multicast off."""
+    conf = {
+        "mode": "client",
+        "connect": {"endpoints": [router_endpoint]},
+        "listen": {"endpoints": []},
+        "scouting": {"multicast": {"enabled": False}},
+    }
+    path.write_text("// coaa-bench fleet: client of the bench's router\n" + json.dumps(conf))
+    return path
+
+
+def _vehicle_mission(base: Path, vehicle: str, out: Path, return_leg: bool) -> Path:
+    """Copy of the mission YAML with ``sensor.vehicle_id`` set (and a leg back home)."""
+    doc = yaml.safe_load(base.read_text(encoding="utf-8"))
+    doc["name"] = f"{doc.get('name', 'mission')}-{vehicle}"
+    sensor = dict(doc.get("sensor") or {})
+    sensor["vehicle_id"] = vehicle
+    doc["sensor"] = sensor
+    if return_leg and doc.get("frame", "local_ned") == "local_ned":
+        doc["waypoints"] = [*doc["waypoints"], {"north_m": 0.0, "east_m": 0.0}]
+    out.write_text(yaml.safe_dump(doc, sort_keys=False), encoding="utf-8")
+    return out
+
+
+# ---------------------------------------------------------------------- sim worker
+def _worker_main(argv: Sequence[str]) -> int:
+    """One vehicle's mock PX4 + simulated rangefinder, a Zenoh client of the router."""
+    ap = argparse.ArgumentParser(prog="fleet_bench _sim")
+    ap.add_argument("--mission", type=Path, required=True)
+    ap.add_argument("--mavlink-port", type=int, required=True)
+    ap.add_argument("--zenoh-config", type=Path, required=True)
+    ap.add_argument("--out", type=Path, required=True)
+    ap.add_argument("--max-s", type=float, required=True)
+    ap.add_argument("--seed", type=int, default=0)
+    args = ap.parse_args(argv)
+
+    from coaa_offboard.mission import load_mission
+    from coaa_offboard.mock import LinkConfig, MockAutopilot, MockConfig
+    from coaa_offboard.mock.geo import GeoPoint
+    from coaa_offboard.sim.rangefinder import RangefinderParams
+    from coaa_offboard.sim.rangefinder_node import MockPoseSource, RangefinderNode
+    from coaa_offboard.sim.worlds import build_world
+    from coaa_offboard.zenoh_io.bridge import ScanPublisher
+    from coaa_offboard.zenoh_io.config import ZenohSettings, open_session
+
+    done = threading.Event()
+
+    def on_signal(signum: int, frame: FrameType | None) -> None:
+        done.set()
+
+    signal.signal(signal.SIGINT, on_signal)
+    signal.signal(signal.SIGTERM, on_signal)
+    parent = os.getppid()
+    t_end = time.monotonic() + args.max_s
+    mission = load_mission(args.mission)
+    if mission.sim is None:
+        print(f"{args.mission}: sim: expected a sim section with the world", file=sys.stderr)
+        return 2
+    world = build_world(mission.sim.world.spec())
+    home = mission.sim_home
+    config = MockConfig(
+        home=GeoPoint(home.lat_deg, home.lon_deg, home.alt_m or 488.0),
+        onboard=LinkConfig(remote_port=args.mavlink_port),
+        gcs=None,
+        ready_after_s=2.0,
+        seed=args.seed,
+    )
+    published_s: list[float] = []
+
+    class RecordingSink:
+        """Publishes and records the publish time on ``time.monotonic`` [s]."""
+
+        def __init__(self, pub: ScanPublisher) -> None:
+            self._pub = pub
+
+        def publish(self, scan: Any) -> None:
+            published_s.append(time.monotonic())
+            self._pub.publish(scan)
+
+    mock = MockAutopilot(config).start()
+    try:
+        session = open_session(ZenohSettings(config_file=args.zenoh_config))
+        with session, ScanPublisher(session, mission.sensor.vehicle_id) as pub:
+            params = RangefinderParams(range_max_m=mission.planner.r_obs_m)
+            node = RangefinderNode(
+                world, MockPoseSource(mock), RecordingSink(pub), params, seed=args.seed
+            ).start()
+            try:
+                while not done.wait(0.25):
+                    if os.getppid() != parent or time.monotonic() > t_end:
+                        break
+            finally:
+                node.stop()
+    finally:
+        mock.stop()
+        tmp = args.out.with_suffix(".tmp")
+        tmp.write_text(json.dumps({"published_s": published_s}))
+        tmp.replace(args.out)
+    return 0
+
+
+def _warm_main(argv: Sequence[str]) -> int:
+    """Fill numba's on-disk cache (EDT, danger layers, A*) and run two planner steps, so
+    N apps starting together load compiled code instead of all compiling it at once."""
+    ap = argparse.ArgumentParser(prog="fleet_bench _warm")
+    ap.add_argument("--mission", type=Path, required=True)
+    args = ap.parse_args(argv)
+    from coaa_offboard.app.executor import make_mission_planner
+    from coaa_offboard.core.astar import astar, benchmark_grid, clearance_layers
+    from coaa_offboard.core.planner import VehicleState2D
+    from coaa_offboard.mission import load_mission
+    from coaa_offboard.sim.rangefinder import RangefinderParams, simulate_scan
+    from coaa_offboard.sim.worlds import build_world
+
+    mission = load_mission(args.mission)
+    blocked, start, goal = benchmark_grid(64)
+    inflated, cost = clearance_layers(blocked, 0.5, 0.5, 1.0, 2.0)
+    astar(inflated, start, goal, cost)
+    astar(blocked, start, goal)
+    if mission.sim is not None:
+        world = build_world(mission.sim.world.spec())
+        params = RangefinderParams(range_max_m=mission.planner.r_obs_m)
+        rng = np.random.default_rng(0)
+        scan = simulate_scan(world, world.start[0], world.start[1], 0.0, params, 0.0, rng)
+        planner = make_mission_planner(mission, NOMINAL_RATE_HZ)
+        for k in range(2):
+            planner.step(VehicleState2D(np.zeros(2), np.zeros(2), 0.0), scan, 0.05 * k)
+    return 0
+
+
+def warm_cache(mission: Path, timeout_s: float = 120.0) -> str:
+    """Run :func:`_warm_main` in a child; "ok" or why it failed (the bench goes on)."""
+    cmd = [sys.executable, "-m", "coaa_offboard.bench.fleet_bench", "_warm"]
+    try:
+        done = subprocess.run(
+            [*cmd, "--mission", str(mission)],
+            stdin=subprocess.DEVNULL,
+            capture_output=True,
+            timeout=timeout_s,
+            check=False,
+        )
+    except subprocess.TimeoutExpired:
+        return f"timed out after {timeout_s:.0f} s"
+    if done.returncode != 0:
+        tail = done.stderr.decode(errors="replace").strip().splitlines()[-1:]
+        return f"exit {done.returncode}: {' '.join(tail)}"
+    return "ok"
+
+
+# --------------------------------------------------------------------- fleet runner
+@dataclass
+class _Vehicle:
+    name: str
+    dir: Path
+    mavlink_port: int
+    app: subprocess.Popen[bytes] | None = None
+    sim: subprocess.Popen[bytes] | None = None
+    follow_s: float | None = None
+    log_offset: int = 0
+    cpu0: dict[str, float] = field(default_factory=dict)
+    cpu1: dict[str, float] = field(default_factory=dict)
+
+
+def _spawn(cmd: list[str], log: Path) -> subprocess.Popen[bytes]:
+    with log.open("wb") as f:
+        return subprocess.Popen(
+            cmd,
+            stdin=subprocess.DEVNULL,
+            stdout=f,
+            stderr=subprocess.STDOUT,
+            start_new_session=True,  # own process group: Ctrl-C reaches the bench only
+        )
+
+
+def _signal(proc: subprocess.Popen[bytes] | None, sig: int) -> None:
+    if proc is not None and proc.poll() is None:
+        with contextlib.suppress(ProcessLookupError):
+            os.killpg(proc.pid, sig)
+
+
+def _reap(proc: subprocess.Popen[bytes] | None, wait_s: float) -> None:
+    """Wait for ``proc`` (already signalled), then SIGKILL its group; always reaps."""
+    if proc is None:
+        return
+    if proc.poll() is None:
+        with contextlib.suppress(subprocess.TimeoutExpired):
+            proc.wait(timeout=wait_s)
+    with contextlib.suppress(ProcessLookupError):
+        os.killpg(proc.pid, signal.SIGKILL)  # leftovers of the group, if any
+    with contextlib.suppress(subprocess.TimeoutExpired):
+        proc.wait(timeout=5.0)
+
+
+def _poll_follow(v: _Vehicle) -> None:
+    """Read new lines of the vehicle's flight log; note when it enters ``follow``."""
+    path = v.dir / "log" / "flight.jsonl"
+    if v.follow_s is not None or not path.is_file():
+        return
+    with path.open("rb") as f:
+        f.seek(v.log_offset)
+        data = f.read()
+    end = data.rfind(b"\n") + 1
+    v.log_offset += end
+    for line in data[:end].splitlines():
+        if b'"state"' in line and b'"follow"' in line:
+            v.follow_s = float(json.loads(line)["t_s"])
+            return
+
+
+def _read_log(path: Path) -> list[dict[str, Any]]:
+    out: list[dict[str, Any]] = []
+    if not path.is_file():
+        return out
+    for line in path.read_text(encoding="utf-8").splitlines():
+        with contextlib.suppress(json.JSONDecodeError):
+            out.append(json.loads(line))
+    return out
+
+
+def scan_to_setpoint_ms(
+    published_s: Sequence[float],
+    planner_s: Sequence[float],
+    command_s: Sequence[float],
+    transit_s: float,
+    window: tuple[float, float],
+) -> tuple[list[float], int]:
+    """Latencies [ms] from each scan's publish to the setpoint its planner step produced.
+
+    See the module docstring for the model. Returns (latencies, superseded scans).
+    """
+    pub = np.asarray(published_s, dtype=np.float64)
+    t_plan = np.asarray(planner_s, dtype=np.float64)
+    t_cmd = np.asarray(command_s, dtype=np.float64)
+    lat: list[float] = []
+    superseded = 0
+    for j, p in enumerate(pub):
+        if not window[0] <= p <= window[1]:
+            continue
+        i = int(np.searchsorted(t_plan, p + transit_s, side="left"))
+        if i + 1 >= t_plan.size:
+            continue
+        if j + 1 < pub.size and pub[j + 1] + transit_s <= t_plan[i]:
+            superseded += 1
+            continue
+        k = int(np.searchsorted(t_cmd, t_plan[i + 1], side="left"))
+        if k < t_cmd.size:
+            lat.append((t_cmd[k] - p) * 1000.0)
+    return lat, superseded
+
+
+def _vehicle_figures(
+    v: _Vehicle, window: tuple[float, float], transit_s: float, nominal_ms: float
+) -> tuple[dict[str, Any], list[float]]:
+    """One vehicle's figures, and its scan-to-setpoint latencies [ms]."""
+    log = _read_log(v.dir / "log" / "flight.jsonl")
+    cmd = [float(r["t_s"]) for r in log if r.get("type") == "command"]
+    plan = [float(r["t_s"]) for r in log if r.get("type") == "planner"]
+    in_win = [t for t in cmd if window[0] <= t <= window[1]]
+    iv = np.diff(np.asarray(in_win)) * 1000.0 if len(in_win) >= 2 else np.zeros(0)
+    published: list[float] = []
+    pub_file = v.dir / "scans.json"
+    if pub_file.is_file():
+        published = [float(x) for x in json.loads(pub_file.read_text())["published_s"]]
+    lat, superseded = scan_to_setpoint_ms(published, plan, cmd, transit_s, window)
+    summary: dict[str, Any] = {}
+    sfile = v.dir / "log" / "summary.json"
+    if sfile.is_file():
+        summary = json.loads(sfile.read_text())
+    span = window[1] - window[0]
+
+    def cpu(role: str) -> float | None:
+        if role not in v.cpu0 or role not in v.cpu1 or span <= 0:
+            return None
+        return round(100.0 * (v.cpu1[role] - v.cpu0[role]) / span, 1)
+
+    app_cpu, sim_cpu = cpu("app"), cpu("sim")
+    sp = summary.get("setpoint_interval", {})
+    figures = {
+        "vehicle": v.name,
+        "pids": {"app": v.app.pid if v.app else None, "sim": v.sim.pid if v.sim else None},
+        "app_exit_code": v.app.returncode if v.app else None,
+        "reached_follow": v.follow_s is not None,
+        "cpu_pct": {
+            "app": app_cpu,
+            "sim": sim_cpu,
+            "vehicle": None if app_cpu is None or sim_cpu is None else round(app_cpu + sim_cpu, 1),
+        },
+        "setpoints": len(cmd),
+        "window": {
+            "setpoints": len(in_win),
+            "interval_p50_ms": _pct(iv.tolist(), 50),
+            "interval_p99_ms": _pct(iv.tolist(), 99),
+            "interval_max_ms": round(float(iv.max()), 2) if iv.size else None,
+            "deadline_misses": int(np.sum(iv > MISS_FACTOR * nominal_ms)),
+        },
+        "latency_ms": {
+            "p50": _pct(lat, 50),
+            "p99": _pct(lat, 99),
+            "max": round(max(lat), 2) if lat else None,
+            "count": len(lat),
+            "superseded_scans": superseded,
+        },
+        "scans_published": len(published),
+        "summary": {
+            "setpoint_interval": sp,
+            "exit_reason": summary.get("exit_reason"),
+            "waypoints_reached": summary.get("waypoints_reached"),
+            "waypoints_total": summary.get("waypoints_total"),
+            "watchdog_trips": summary.get("watchdog_trips"),
+        },
+    }
+    return figures, lat
+
+
+@contextlib.contextmanager
+def _router() -> Iterator[tuple[Any, str]]:
+    import zenoh
+
+    from coaa_offboard.app.sim_stack import free_tcp_port
+    from coaa_offboard.zenoh_io.config import loopback_config
+
+    endpoint = f"tcp/127.0.0.1:{free_tcp_port()}"
+    with zenoh.open(loopback_config(mode="router", listen=(endpoint,))) as session:
+        yield session, endpoint
+
+
+def run_fleet(
+    n: int,
+    *,
+    mission: Path,
+    duration_s: float,
+    workdir: Path,
+    transit_s: float,
+    boot_timeout_s: float,
+    return_leg: bool = True,
+    stagger_s: float = 0.0,
+) -> dict[str, Any]:
+    """Fly ``n`` vehicles for one measurement window; the per-N figures."""
+    from coaa_offboard.app.sim_stack import free_udp_port
+
+    nominal_ms = 1000.0 / NOMINAL_RATE_HZ
+    vehicles: list[_Vehicle] = []
+    max_s = boot_timeout_s + duration_s + 60.0
+    with _router() as (_router_session, endpoint):
+        zconf = _client_config(workdir / "zenoh-client.json5", endpoint)
+        try:
+            for k in range(n):
+                name = f"uav{k}"
+                vdir = workdir / name
+                vdir.mkdir(parents=True, exist_ok=True)
+                v = _Vehicle(name, vdir, free_udp_port())
+                vehicles.append(v)
+                m = _vehicle_mission(mission, name, vdir / "mission.yaml", return_leg)
+                v.app = _spawn(
+                    [
+                        sys.executable, "-m", "coaa_offboard.app.cli", str(m),
+                        "--connect", f"udpin://127.0.0.1:{v.mavlink_port}",
+                        "--zenoh-config", str(zconf),
+                        "--log-dir", str(vdir / "log"), "--no-progress",
+                    ],
+                    vdir / "app.out",
+                )  # fmt: skip
+                v.sim = _spawn(
+                    [
+                        sys.executable, "-m", "coaa_offboard.bench.fleet_bench", "_sim",
+                        "--mission", str(m), "--mavlink-port", str(v.mavlink_port),
+                        "--zenoh-config", str(zconf), "--out", str(vdir / "scans.json"),
+                        "--max-s", f"{max_s:.0f}", "--seed", str(k),
+                    ],
+                    vdir / "sim.out",
+                )  # fmt: skip
+                time.sleep(stagger_s)
+            t_boot = time.monotonic()
+            while time.monotonic() - t_boot < boot_timeout_s:
+                for v in vehicles:
+                    _poll_follow(v)
+                alive = [v for v in vehicles if v.app is not None and v.app.poll() is None]
+                if all(v.follow_s is not None for v in vehicles) or not alive:
+                    break
+                time.sleep(0.25)
+            t0 = time.monotonic()
+            bench0, busy0 = os.times(), machine_cpu_s()
+            for v in vehicles:
+                for role, p in (("app", v.app), ("sim", v.sim)):
+                    c = proc_cpu_s(p.pid) if p is not None else None
+                    if c is not None:
+                        v.cpu0[role] = c
+            while time.monotonic() - t0 < duration_s:
+                if all(v.app is None or v.app.poll() is not None for v in vehicles):
+                    break
+                time.sleep(0.25)
+            t1 = time.monotonic()
+            flying_at_end = sum(1 for v in vehicles if v.app is not None and v.app.poll() is None)
+            bench1, busy1 = os.times(), machine_cpu_s()
+            for v in vehicles:
+                for role, p in (("app", v.app), ("sim", v.sim)):
+                    c = proc_cpu_s(p.pid) if p is not None else None
+                    if c is not None:
+                        v.cpu1[role] = c
+        finally:
+            # The apps first (one SIGINT each: they hold while their mock still runs and
+            # write summary.json), then the workers.
+            for v in vehicles:
+                _signal(v.app, signal.SIGINT)
+            for v in vehicles:
+                _reap(v.app, 20.0)
+            for v in vehicles:
+                _signal(v.sim, signal.SIGTERM)
+            for v in vehicles:
+                _reap(v.sim, 10.0)
+    span = t1 - t0
+    window = (t0, t1)
+    per: list[dict[str, Any]] = []
+    lat_all: list[float] = []  # pooled over the vehicles
+    for v in vehicles:
+        figures, lat = _vehicle_figures(v, window, transit_s, nominal_ms)
+        per.append(figures)
+        lat_all.extend(lat)
+    cpu_v = [p["cpu_pct"]["vehicle"] for p in per if p["cpu_pct"]["vehicle"] is not None]
+    ours = sum(cpu_v)
+    bench_cpu = (bench1.user + bench1.system - bench0.user - bench0.system) / span * 100.0
+    machine = (busy1[0] - busy0[0]) / span * 100.0 if span > 0 else 0.0
+    sp99 = [p["window"]["interval_p99_ms"] for p in per if p["window"]["interval_p99_ms"]]
+    sum99 = [
+        p["summary"]["setpoint_interval"].get("p99_ms")
+        for p in per
+        if p["summary"]["setpoint_interval"].get("p99_ms") is not None
+    ]
+    misses = sum(p["window"]["deadline_misses"] for p in per)
+    flying = sum(1 for p in per if p["reached_follow"])
+    aborted = [p["summary"]["exit_reason"] for p in per if p["app_exit_code"] not in (0, 130)]
+    return {
+        "vehicles": n,
+        "window_s": round(span, 2),
+        "vehicles_in_follow": flying,
+        "vehicles_flying_at_window_end": flying_at_end,
+        "cpu_per_vehicle_pct": {
+            "mean": round(float(np.mean(cpu_v)), 1) if cpu_v else None,
+            "max": round(max(cpu_v), 1) if cpu_v else None,
+        },
+        "router_bench_process_cpu_pct": round(bench_cpu, 1),
+        "machine_busy_pct": round(machine, 1),
+        "machine_busy_others_pct": round(machine - ours - bench_cpu, 1),
+        "latency_ms": {
+            "p50": _pct(lat_all, 50),
+            "p99": _pct(lat_all, 99),
+            "count": len(lat_all),
+        },
+        "setpoint_interval_p99_ms": {
+            "window_max": max(sp99) if sp99 else None,
+            "summary_max": max(sum99) if sum99 else None,
+        },
+        "setpoints_in_window": sum(p["window"]["setpoints"] for p in per),
+        "deadline_misses": misses,
+        "miss_rate_pct": round(
+            100.0 * misses / max(1, sum(p["window"]["setpoints"] for p in per)), 3
+        ),
+        "vehicles_missing_deadline": sum(1 for p in per if p["window"]["deadline_misses"]),
+        "ok": misses == 0 and flying_at_end == n and span >= 0.9 * duration_s,
+        "aborted": aborted,
+        "per_vehicle": per,
+    }
+
+
+# ------------------------------------------------------------------- scan messages
+def scan_messages(n_beams: int, count: int, rate_hz: float) -> dict[str, Any]:
+    """:mod:`coaa_offboard.zenoh_io.scan_bench` through a router: client -> router -> client."""
+    import zenoh
+
+    from coaa_offboard.zenoh_io import scan_bench
+    from coaa_offboard.zenoh_io.codec import encode_scan
+    from coaa_offboard.zenoh_io.config import loopback_config
+
+    size = len(encode_scan(scan_bench._scan(n_beams, 0.0)))
+    with _router() as (_r, endpoint):
+        client = loopback_config(mode="client", connect=(endpoint,))
+        with zenoh.open(client) as a, zenoh.open(client) as b:
+            t_end = time.monotonic() + 5.0
+            while not (a.info.routers_zid() and b.info.routers_zid()):
+                if time.monotonic() > t_end:
+                    raise RuntimeError(f"scan bench: clients did not reach router {endpoint}")
+                time.sleep(0.01)
+            lat = np.array(asyncio.run(scan_bench._latency(a, b, n_beams, count, rate_hz)))
+            got, elapsed, t_sent = scan_bench._throughput(a, b, n_beams, count * 5)
+    us = lat * 1e6
+    return {
+        "path": "client -> router -> client (tcp/127.0.0.1)",
+        "beams": n_beams,
+        "bytes": size,
+        "latency_us": {
+            "p50": round(float(np.percentile(us, 50)), 1) if us.size else None,
+            "p99": round(float(np.percentile(us, 99)), 1) if us.size else None,
+            "max": round(float(us.max()), 1) if us.size else None,
+            "count": int(us.size),
+            "rate_hz": rate_hz,
+        },
+        "throughput": {
+            "sent": count * 5,
+            "received": got,
+            "send_s": round(t_sent, 4),
+            "scans_per_s": round(got / elapsed) if elapsed > 0 else None,
+            "mb_per_s": round(got * size / elapsed / 1e6, 1) if elapsed > 0 else None,
+        },
+    }
+
+
+# ------------------------------------------------------------------------- CLI
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument(
+        "--vehicles", default="1,2,4,8,10", help="fleet sizes, comma-separated (1,2,4,8,10)"
+    )
+    parser.add_argument(
+        "--duration-s", type=float, default=40.0, help="measurement window per N [s] (40)"
+    )
+    parser.add_argument("--mission", type=Path, default=DEFAULT_MISSION, help="mission YAML")
+    parser.add_argument(
+        "--no-return-leg", action="store_true", help="do not add a waypoint back at take-off"
+    )
+    parser.add_argument(
+        "--boot-timeout-s", type=float, default=None, help="wait for FOLLOW [s] (30 + 6 N)"
+    )
+    parser.add_argument(
+        "--stagger-s", type=float, default=1.0, help="pause between vehicle starts [s] (1)"
+    )
+    parser.add_argument("--scan-count", type=int, default=1000, help="scans for the scan bench")
+    parser.add_argument("--no-scan-bench", action="store_true", help="skip the scan bench")
+    parser.add_argument("--keep", type=Path, metavar="DIR", help="keep logs in DIR")
+    parser.add_argument("--json", action="store_true", help="print JSON")
+
+
+def _sizes(text: str) -> list[int]:
+    try:
+        sizes = [int(x) for x in text.split(",") if x.strip()]
+    except ValueError:
+        raise SystemExit(f"coaa-bench fleet: --vehicles {text!r}: expected e.g. 1,2,4") from None
+    if not sizes or any(not 1 <= s <= 64 for s in sizes):
+        raise SystemExit(f"coaa-bench fleet: --vehicles {text!r}: each N must be 1-64")
+    return sizes
+
+
+class _Terminated(Exception):
+    pass
+
+
+def _on_sigterm(signum: int, frame: FrameType | None) -> None:
+    raise _Terminated
+
+
+def run(args: argparse.Namespace) -> int:
+    sizes = _sizes(args.vehicles)
+    if not args.mission.is_file():
+        print(f"coaa-bench fleet: {args.mission}: mission file not found", file=sys.stderr)
+        return 2
+    old = signal.signal(signal.SIGTERM, _on_sigterm)
+    own_dir = args.keep is None
+    workdir = Path(tempfile.mkdtemp(prefix="coaa-fleet-")) if own_dir else args.keep
+    workdir.mkdir(parents=True, exist_ok=True)
+    from coaa_offboard.sim.rangefinder import RangefinderParams
+
+    out: dict[str, Any] = {
+        "machine": {"cpus": os.cpu_count(), "loadavg_before": list(os.getloadavg())},
+        "mission": str(args.mission),
+        "return_leg": not args.no_return_leg,
+        "duration_s": args.duration_s,
+        "rate_hz": NOMINAL_RATE_HZ,
+        "deadline_miss_ms": MISS_FACTOR * 1000.0 / NOMINAL_RATE_HZ,
+        "scan_bench": None,
+        "runs": [],
+    }
+    try:
+        transit_s = 0.0
+        if not args.no_scan_bench:
+            beams = RangefinderParams().n_beams
+            out["scan_bench"] = sb = scan_messages(beams, args.scan_count, 200.0)
+            transit_s = (sb["latency_us"]["p50"] or 0.0) * 1e-6
+            _print_scan(sb, sys.stderr if args.json else sys.stdout)
+        out["transit_s"] = transit_s
+        for n in sizes:
+            ndir = workdir / f"n{n}"
+            ndir.mkdir(parents=True, exist_ok=True)
+            boot = args.boot_timeout_s if args.boot_timeout_s is not None else 30.0 + 6.0 * n
+            warm = warm_cache(args.mission)
+            res = run_fleet(
+                n,
+                mission=args.mission,
+                duration_s=args.duration_s,
+                workdir=ndir,
+                transit_s=transit_s,
+                boot_timeout_s=boot,
+                return_leg=not args.no_return_leg,
+                stagger_s=args.stagger_s,
+            )
+            res["numba_warmup"] = warm
+            out["runs"].append(res)
+            _print_run(res, sys.stderr if args.json else sys.stdout)
+    except (KeyboardInterrupt, _Terminated):
+        print("coaa-bench fleet: interrupted; children stopped", file=sys.stderr)
+        return 130
+    finally:
+        signal.signal(signal.SIGTERM, old)
+        if own_dir:
+            shutil.rmtree(workdir, ignore_errors=True)
+    ok = [r["vehicles"] for r in out["runs"] if r["ok"]]
+    out["largest_n_without_misses"] = max(ok) if ok else None
+    out["machine"]["loadavg_after"] = list(os.getloadavg())
+    if args.json:
+        print(json.dumps(out, indent=2))
+    else:
+        print(f"largest N without deadline misses: {out['largest_n_without_misses']}")
+        if not own_dir:
+            print(f"logs: {workdir}")
+    return 0
+
+
+def _print_scan(sb: dict[str, Any], file: TextIO) -> None:
+    lat, tp = sb["latency_us"], sb["throughput"]
+    print(
+        f"scan messages ({sb['beams']} beams, {sb['bytes']} B, {sb['path']}): latency "
+        f"p50 {lat['p50']} us p99 {lat['p99']} us max {lat['max']} us ({lat['count']} at "
+        f"{lat['rate_hz']:.0f} Hz); burst {tp['received']}/{tp['sent']} received, "
+        f"{tp['scans_per_s']} scans/s, {tp['mb_per_s']} MB/s",
+        file=file,
+        flush=True,
+    )
+
+
+def _print_run(r: dict[str, Any], file: TextIO) -> None:
+    lat, sp, cpu = r["latency_ms"], r["setpoint_interval_p99_ms"], r["cpu_per_vehicle_pct"]
+    print(
+        f"N={r['vehicles']:>2}  window {r['window_s']:.0f} s  follow {r['vehicles_in_follow']}"
+        f"/{r['vehicles']}  CPU/vehicle {cpu['mean']}% (max {cpu['max']}%)  router "
+        f"{r['router_bench_process_cpu_pct']}%  machine {r['machine_busy_pct']}% (others "
+        f"{r['machine_busy_others_pct']}%)  scan->setpoint p50 {lat['p50']} ms p99 "
+        f"{lat['p99']} ms  setpoint p99 {sp['window_max']} ms (summary {sp['summary_max']})"
+        f"  misses {r['deadline_misses']} ({r['miss_rate_pct']}%, "
+        f"{r['vehicles_missing_deadline']} vehicles)  flying at end "
+        f"{r['vehicles_flying_at_window_end']}/{r['vehicles']}"
+        + (f"  aborted: {', '.join(map(str, r['aborted']))}" if r["aborted"] else ""),
+        file=file,
+        flush=True,
+    )
+
+
+if __name__ == "__main__":
+    if len(sys.argv) > 1 and sys.argv[1] == "_sim":
+        raise SystemExit(_worker_main(sys.argv[2:]))
+    if len(sys.argv) > 1 and sys.argv[1] == "_warm":
+        raise SystemExit(_warm_main(sys.argv[2:]))
+    _p = argparse.ArgumentParser(prog="fleet_bench")
+    add_arguments(_p)
+    raise SystemExit(run(_p.parse_args()))
