@@ -42,7 +42,6 @@ from coaa_offboard.app.setpoints import (
     OffboardSetpoint,
     ShapingParams,
     hold_setpoint,
-    velocity_setpoint,
 )
 from coaa_offboard.app.watchdog import CommandWatchdog
 from coaa_offboard.core.grid import OccupancyGrid
@@ -57,6 +56,7 @@ from coaa_offboard.core.planner import (
     Waypoint,
 )
 from coaa_offboard.core.scan import Scan
+from coaa_offboard.core.setpoints import AnchorShaper
 from coaa_offboard.errors import (
     ArmingDenied,
     ConnectionTimeout,
@@ -409,6 +409,7 @@ class Executor:
         self._yaw_deg = 0.0
         self._down_m = -config.altitude_m
         self._hold_point: tuple[float, float] | None = None
+        self._shaper = AnchorShaper(config.shaping.lead_max_m)
         self._holding_why = ""
         self._start_s: float | None = None
         self._end_s: float | None = None
@@ -588,6 +589,7 @@ class Executor:
     def _hold_here(self, tel: Telemetry, why: str) -> OffboardSetpoint:
         if self._hold_point is None:
             self._hold_point = (tel.position_ned_m[0], tel.position_ned_m[1])
+        self._shaper.reset()  # moving again starts the anchor at the vehicle
         self._holding_why = why
         self.progress.holding = why
         n, e = self._hold_point
@@ -712,12 +714,14 @@ class Executor:
                 sp = self._hold_here(tel, "planner" if out is None else out.status.mode.value)
             else:
                 self._release_hold()
-                sp = velocity_setpoint(
-                    np.array(tel.position_ned_m[:2]),
-                    out.velocity_ne_m_s,
-                    self._down_m,
+                v = out.velocity_ne_m_s
+                anchor = self._shaper.update(
+                    np.array(tel.position_ned_m[:2]), v, False, cfg.period_s
+                )
+                sp = OffboardSetpoint(
+                    (float(anchor[0]), float(anchor[1]), self._down_m),
+                    (float(v[0]), float(v[1]), 0.0),
                     self._yaw_deg,
-                    cfg.shaping,
                 )
             self._send_now(sp)
             self.recorder.telemetry(now, tel)

@@ -11,8 +11,9 @@ import numpy as np
 
 from coaa_offboard.app.autopilot import Mode, Telemetry
 from coaa_offboard.app.executor import ScanReading
-from coaa_offboard.app.setpoints import PX4_MPC_XY_P, OffboardSetpoint
+from coaa_offboard.app.setpoints import OffboardSetpoint
 from coaa_offboard.core.scan import Scan
+from coaa_offboard.core.setpoints import PX4_MPC_XY_P
 from coaa_offboard.errors import ArmingDenied, OffboardRejected
 
 

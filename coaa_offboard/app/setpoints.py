@@ -1,18 +1,13 @@
-"""Command shaping: from the planner's horizontal velocity to a setpoint that is safe when stale.
+"""Offboard setpoints as ``coaa-fly`` sends them, and their shaping parameters.
 
-MAVSDK re-sends the last offboard setpoint at 20 Hz by itself, so whatever the application
-sent last keeps flying the vehicle if the application freezes (PX4_FACTS.md, "A stale
-setpoint": a bare 5 m/s velocity setpoint flew 45.6 m in 10 s). Every command is therefore a
-position + velocity setpoint whose position is anchored a bounded distance ahead of the
-vehicle. PX4's position loop turns it into
-
-    v_sp = v_ff + K_p (p_sp - p)          (MPC_XY_P = 0.95)
-
-With ``p_sp = p + lead`` and ``v_ff = v_cmd - K_p lead`` the vehicle flies exactly the
-commanded ``v_cmd`` while fresh commands arrive; re-sent stale, the same setpoint makes the
-vehicle converge on a fixed point ``p_sp + v_ff / K_p`` (about 1.05 s of travel ahead)
-instead of flying away. The watchdog (:mod:`.watchdog`) then replaces it within
-~150 ms with a position hold, which stops the vehicle in PX4's shortest distance.
+Every command is a position + velocity setpoint: the anchor of
+:class:`coaa_offboard.core.setpoints.AnchorShaper` (the one implementation the offline
+simulator flies too) with the planner's velocity as feed-forward. MAVSDK re-sends the last
+setpoint at 20 Hz by itself (PX4_FACTS.md, "A stale setpoint": a bare 5 m/s velocity setpoint
+flew 45.6 m in 10 s); re-sent stale, an anchored setpoint drives the vehicle to a fixed point
+at most ``lead_max_m + |v| / MPC_XY_P`` ahead instead of flying on, and the watchdog
+(:mod:`.watchdog`) replaces it within ~150 ms with a position hold, which stops the vehicle
+in PX4's shortest distance.
 
 Holds are plain position setpoints (a zero velocity setpoint drifts, PX4_FACTS.md).
 """
@@ -25,10 +20,9 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
-Vec = NDArray[np.float64]
+from coaa_offboard.core.setpoints import PX4_MPC_XY_P
 
-PX4_MPC_XY_P = 0.95
-"""PX4's horizontal position gain ``MPC_XY_P`` [1/s]."""
+Vec = NDArray[np.float64]
 
 
 @dataclass(frozen=True)
@@ -69,61 +63,20 @@ class ShapingParams:
 
     Parameters
     ----------
-    lead_s
-        The anchor sits ``lead_s`` of travel ahead of the vehicle [s].
     lead_max_m
-        ... but never further than this [m].
-    position_gain_per_s
-        The autopilot's position gain (PX4 ``MPC_XY_P``) [1/s], to cancel the anchor's pull.
+        The anchor is never further than this ahead of the vehicle [m].
     """
 
-    lead_s: float = 0.2
     lead_max_m: float = 1.0
-    position_gain_per_s: float = PX4_MPC_XY_P
 
     def __post_init__(self) -> None:
-        if not (self.lead_s >= 0.0 and self.lead_max_m >= 0.0 and self.position_gain_per_s > 0):
+        if not self.lead_max_m >= 0.0:
             raise ValueError(f"invalid ShapingParams {self}")
 
 
 def hold_setpoint(north_m: float, east_m: float, down_m: float, yaw_deg: float) -> OffboardSetpoint:
     """A position hold at ``(north_m, east_m, down_m)`` with no feed-forward."""
     return OffboardSetpoint((north_m, east_m, down_m), None, yaw_deg, hold=True)
-
-
-def velocity_setpoint(
-    position_ne_m: Vec,
-    velocity_cmd_ne_m_s: Vec,
-    down_m: float,
-    yaw_deg: float,
-    params: ShapingParams = ShapingParams(),
-) -> OffboardSetpoint:
-    """The anchored position + velocity setpoint flying ``velocity_cmd_ne_m_s`` [m/s].
-
-    Parameters
-    ----------
-    position_ne_m
-        Vehicle's estimated horizontal position [m].
-    velocity_cmd_ne_m_s
-        Planner's horizontal velocity command [m/s].
-    down_m
-        Altitude setpoint as NED down [m] (negative above the take-off point).
-    yaw_deg
-        Heading setpoint [deg].
-    """
-    v = np.asarray(velocity_cmd_ne_m_s, dtype=np.float64)
-    p = np.asarray(position_ne_m, dtype=np.float64)
-    lead = v * params.lead_s
-    norm = float(np.hypot(lead[0], lead[1]))
-    if norm > params.lead_max_m:
-        lead = lead * (params.lead_max_m / norm)
-    anchor = p + lead
-    ff = v - params.position_gain_per_s * lead
-    return OffboardSetpoint(
-        (float(anchor[0]), float(anchor[1]), down_m),
-        (float(ff[0]), float(ff[1]), 0.0),
-        yaw_deg,
-    )
 
 
 def stale_rest_point_m(setpoint: OffboardSetpoint, gain_per_s: float = PX4_MPC_XY_P) -> float:

@@ -36,42 +36,10 @@ from coaa_offboard.core.planner import (
     VehicleState2D,
     Waypoint,
 )
+from coaa_offboard.core.setpoints import AnchorShaper
 from coaa_offboard.sim.rangefinder import RangefinderParams, simulate_scan
 from coaa_offboard.sim.vehicle import Setpoint, VehicleModel, VehicleParams
 from coaa_offboard.sim.world import World
-
-
-class AnchorShaper:
-    """Turns velocity commands into PX4 position+velocity setpoints, as the live app does.
-
-    A reference point moves with the commanded velocity and is never allowed more than
-    ``max_lead_m`` ahead of the vehicle; PX4 flies ``ff + MPC_XY_P * (anchor - position)``,
-    so the vehicle tracks the commanded path tightly instead of with the slow creep of a bare
-    velocity setpoint (PX4_FACTS, "Horizontal velocity response"). A hold freezes the anchor.
-    """
-
-    def __init__(self, max_lead_m: float) -> None:
-        self.max_lead_m = max_lead_m
-        self._anchor: NDArray[np.float64] | None = None
-        self._holding = False
-
-    def update(
-        self,
-        position_ne_m: NDArray[np.float64],
-        velocity_ne_m_s: NDArray[np.float64],
-        hold: bool,
-        dt_s: float,
-    ) -> NDArray[np.float64]:
-        if self._anchor is None or (hold and not self._holding):
-            self._anchor = position_ne_m.copy()
-        self._holding = hold
-        if not hold:
-            self._anchor = self._anchor + velocity_ne_m_s * dt_s
-            lead = self._anchor - position_ne_m
-            dist = float(np.hypot(lead[0], lead[1]))
-            if dist > self.max_lead_m:
-                self._anchor = position_ne_m + lead * (self.max_lead_m / dist)
-        return self._anchor.copy()
 
 
 class Algorithm(enum.Enum):
@@ -106,7 +74,8 @@ class SimConfig:
     record_every
         Keep every k-th tick of the trajectory.
     anchor_max_m
-        Largest lead of the position setpoint over the vehicle (see AnchorShaper) [m].
+        Largest lead of the position setpoint over the vehicle
+        (:class:`coaa_offboard.core.setpoints.AnchorShaper`, as ``coaa-fly`` sends) [m].
     """
 
     algorithm: Algorithm = Algorithm.COAA
