@@ -219,3 +219,39 @@ def avoidance_command(
         d1_m=obstacles.d1_m,
         push_back=push,
     )
+
+
+def braking_speed(distance_m: float, accel_m_s2: float, latency_s: float) -> float:
+    """Largest speed towards an obstacle ``distance_m`` away from which a vehicle that
+    reacts after ``latency_s`` and then brakes at ``accel_m_s2`` still stops short of it:
+    v t + v^2 / (2 a) = d  ->  v = a (sqrt(t^2 + 2 d / a) - t)  [m/s]."""
+    if distance_m <= 0.0:
+        return 0.0
+    a, t = accel_m_s2, latency_s
+    return float(a * (np.sqrt(t * t + 2.0 * distance_m / a) - t))
+
+
+def limit_approach(
+    velocity_ne_m_s: Vec,
+    position_ne_m: Vec,
+    obstacles: ClosestObstacles,
+    margin_m: float,
+    accel_m_s2: float,
+    latency_s: float,
+) -> Vec:
+    """Cap the part of a command that closes on each of the closest obstacles at the
+    braking speed for the distance left beyond ``margin_m`` (the tangential part is kept).
+
+    The paper's sigmoid (Eq. 10) assumes the vehicle follows the command at once; a PX4
+    multirotor needs about a second and several metres to stop from 5 m/s (PX4_FACTS.md), so
+    without this the vector field turns away too late (measured in the simulator: the vehicle
+    slid into a door frame at 4 m/s).
+    """
+    v = np.array(velocity_ne_m_s, dtype=np.float64)
+    for k in range(obstacles.count):
+        u = _unit(obstacles.points_ne_m[k] - position_ne_m)
+        closing = float(np.dot(v, u))
+        allowed = braking_speed(float(obstacles.distances_m[k]) - margin_m, accel_m_s2, latency_s)
+        if closing > allowed:
+            v -= (closing - allowed) * u
+    return v

@@ -70,6 +70,11 @@ class PlannerParams:
         Minimum time between two stuck-triggered A* runs [s].
     continuous_rate_hz
         Replan rate of the continuous-A* baseline [Hz] (the paper used 2 Hz).
+    brake_accel_m_s2, brake_latency_s
+        Braking the vehicle can count on, and its reaction time: the part of a command that
+        closes on one of the two closest obstacles is capped so it could still stop short of
+        it (``avoidance.limit_approach``; 0 disables) [m/s^2, s]. PX4's HOLD brakes at about
+        2.7 m/s^2, and its velocity loop reacts in about 0.5 s (PX4_FACTS.md).
     """
 
     r_obs_m: float = 10.0
@@ -90,6 +95,8 @@ class PlannerParams:
     trigger: Trigger = Trigger.IMPROVED
     replan_cooldown_s: float = 2.0
     continuous_rate_hz: float = 2.0
+    brake_accel_m_s2: float = 2.5
+    brake_latency_s: float = 0.5
 
     def __post_init__(self) -> None:
         positive = {
@@ -113,6 +120,8 @@ class PlannerParams:
             "danger_weight": self.danger_weight,
             "arrival_speed_gain_per_s": self.arrival_speed_gain_per_s,
             "replan_cooldown_s": self.replan_cooldown_s,
+            "brake_accel_m_s2": self.brake_accel_m_s2,
+            "brake_latency_s": self.brake_latency_s,
         }
         for name, value in non_negative.items():
             if not (np.isfinite(value) and value >= 0.0):

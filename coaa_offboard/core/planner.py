@@ -31,8 +31,10 @@ from numpy.typing import NDArray
 
 from coaa_offboard.core.astar import AStarResult, PathStatus, astar, clearance_layers
 from coaa_offboard.core.avoidance import (
+    ClosestObstacles,
     avoidance_command,
     closest_obstacles,
+    limit_approach,
     sigmoid_speed,
 )
 from coaa_offboard.core.filters import VelocityFilter, make_filter
@@ -254,6 +256,8 @@ class Planner:
         self._last_replan_s = -np.inf
         self._d1_m = float("inf")
         self._v_a = params.v_max_m_s
+        self._position = np.zeros(2)
+        self._obstacles = ClosestObstacles(np.zeros((0, 2)), np.zeros(0))
         self._initialised = False
 
     # ------------------------------------------------------------------ mission
@@ -427,6 +431,19 @@ class Planner:
             command = np.zeros(2)
         else:
             command = self.filter.step(target_velocity, dt)
+            if self.params.brake_accel_m_s2 > 0.0 and self._obstacles.count:
+                # After the filter: braking must not wait for the smoothing (Eq. 12).
+                capped = limit_approach(
+                    command,
+                    self._position,
+                    self._obstacles,
+                    self.inflation_m,
+                    self.params.brake_accel_m_s2,
+                    self.params.brake_latency_s,
+                )
+                if not np.array_equal(capped, command):
+                    command = capped
+                    self.filter.reset(command)
         status = PlannerStatus(
             mode=self.mode,
             mission_index=self.mission_index,
@@ -567,6 +584,7 @@ class CoaaPlanner(Planner):
             self.params.r_obs_m,
             self.params.obstacle_mode,
         )
+        self._position, self._obstacles = position, obstacles
         p = self.params
         if (
             improved
@@ -627,6 +645,7 @@ class ContinuousAStarPlanner(Planner):
             self.params.r_obs_m,
             self.params.obstacle_mode,
         )
+        self._position, self._obstacles = position, obstacles
         p = self.params
         v_a = min(
             sigmoid_speed(obstacles.d1_m, p.v_max_m_s, p.d_prox_m, p.sigmoid_k_per_m),

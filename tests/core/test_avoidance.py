@@ -129,3 +129,25 @@ def test_obstacles_beyond_r_obs_are_ignored() -> None:
     obs = closest_obstacles(occ, spec, np.array([-9.0, 0.0]), 10.0)
     assert obs.count == 0
     assert obs.d1_m == np.inf
+
+
+def test_braking_speed_stops_exactly_at_the_distance() -> None:
+    from coaa_offboard.core.avoidance import braking_speed
+
+    for d in (0.5, 2.0, 7.0):
+        v = braking_speed(d, 2.5, 0.5)
+        assert np.isclose(v * 0.5 + v * v / (2 * 2.5), d)
+    assert braking_speed(-1.0, 2.5, 0.5) == 0.0
+
+
+def test_limit_approach_caps_only_the_closing_part() -> None:
+    from coaa_offboard.core.avoidance import braking_speed, limit_approach
+
+    obs = _obs((3.0, 0.0))  # 3 m north
+    v = limit_approach(np.array([5.0, 2.0]), np.zeros(2), obs, 1.0, 2.5, 0.5)
+    assert np.isclose(v[0], braking_speed(2.0, 2.5, 0.5))
+    assert v[1] == 2.0  # the tangential part is kept
+    away = limit_approach(np.array([-5.0, 0.0]), np.zeros(2), obs, 1.0, 2.5, 0.5)
+    assert np.array_equal(away, [-5.0, 0.0])  # moving away is never limited
+    inside = limit_approach(np.array([1.0, 0.0]), np.zeros(2), _obs((0.8, 0.0)), 1.0, 2.5, 0.5)
+    assert inside[0] <= 0.0 + 1e-12  # inside the margin: no closing at all
