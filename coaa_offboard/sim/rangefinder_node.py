@@ -15,21 +15,27 @@ Standalone: ``coaa-sim-rangefinder MISSION [--mavlink URL] [--zenoh-config FILE]
 from __future__ import annotations
 
 import argparse
+import contextlib
 import logging
 import math
 import sys
 import threading
 import time
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
+from dataclasses import dataclass
+from pathlib import Path
 from typing import Any, Protocol
 
 import numpy as np
+import yaml
 
 from coaa_offboard.errors import ConfigError
+from coaa_offboard.mission.schema import Mission, PlannerParams, SensorParams
 from coaa_offboard.sim.rangefinder import RangefinderParams, simulate_scan
 from coaa_offboard.sim.world import World
 
 _log = logging.getLogger(__name__)
+_DEFAULT_SENSOR = SensorParams()
 
 
 class PoseSource(Protocol):
@@ -192,14 +198,127 @@ class RangefinderNode:
             self._stop.wait(max(delay, 0.0))
 
 
-def _world_of(mission_path: str) -> tuple[World, Any]:
+WORLD_SPEC_HELP = (
+    "a mission YAML with a sim.world section, a world spec TYPE[:SEED][,KEY=VALUE...] "
+    "(palm_estate:3, factory_floor, random:1,kind=maze, movingai,map=maze-32-32-2.map,"
+    "cell_m=1) or a YAML mapping ('{type: random, kind: forest, seed: 2}')"
+)
+
+
+@dataclass(frozen=True)
+class WorldSource:
+    """The ground-truth world a simulated sensor runs on, and the mission it came from.
+
+    Attributes
+    ----------
+    world
+        Ground truth.
+    mission
+        The mission file's contents, or None for a bare world spec.
+    label
+        What the user wrote (file path or spec).
+    """
+
+    world: World
+    mission: Mission | None
+    label: str
+
+    @property
+    def vehicle_id(self) -> str:
+        """The mission's ``sensor.vehicle_id``, else the schema's default (``uav0``)."""
+        sensor = self.mission.sensor if self.mission is not None else _DEFAULT_SENSOR
+        return sensor.vehicle_id
+
+    def sensor_params(self, rate_hz: float = 10.0) -> RangefinderParams:
+        """The rangefinder model: range R_OBS of the mission (default planner otherwise)."""
+        planner = self.mission.planner if self.mission is not None else PlannerParams()
+        return RangefinderParams(rate_hz=rate_hz, range_max_m=planner.r_obs_m)
+
+
+def _spec_value(text: str) -> Any:
+    for kind in (int, float):
+        try:
+            return kind(text)
+        except ValueError:
+            pass
+    return text
+
+
+def parse_world_spec(text: str) -> dict[str, Any]:
+    """``TYPE[:SEED][,KEY=VALUE...]`` or a YAML mapping -> a ``build_world`` spec.
+
+    Raises
+    ------
+    ConfigError
+        Malformed text; the message quotes it.
+    """
+    stripped = text.strip()
+    if stripped.startswith("{"):
+        try:
+            spec = yaml.safe_load(stripped)
+        except yaml.YAMLError as exc:
+            raise ConfigError(f"world {text!r}: invalid YAML mapping: {exc}") from None
+        if not isinstance(spec, dict):
+            raise ConfigError(f"world {text!r}: expected a mapping with a 'type'")
+        return spec
+    head, *pairs = stripped.split(",")
+    kind, colon, seed = head.partition(":")
+    if not kind:
+        raise ConfigError(f"world {text!r}: expected TYPE[:SEED][,KEY=VALUE...]")
+    spec = {"type": kind.strip()}
+    if colon:
+        try:
+            spec["seed"] = int(seed)
+        except ValueError:
+            raise ConfigError(f"world {text!r}: SEED must be an integer, got {seed!r}") from None
+    for pair in pairs:
+        key, eq, value = pair.partition("=")
+        if not eq or not key.strip():
+            raise ConfigError(f"world {text!r}: expected KEY=VALUE, got {pair!r}")
+        spec[key.strip()] = _spec_value(value.strip())
+    return spec
+
+
+def load_world_source(text: str) -> WorldSource:
+    """A mission file (its ``sim.world``) if ``text`` names one, else a world spec.
+
+    Raises
+    ------
+    ConfigError
+        Bad mission file (MissionError), no ``sim`` section, or a bad world spec.
+    """
     from coaa_offboard.mission import load_mission
     from coaa_offboard.sim.worlds import build_world
 
-    mission = load_mission(mission_path)
-    if mission.sim is None:
-        raise ConfigError(f"{mission_path}: sim: expected a sim section with the world")
-    return build_world(mission.sim.world.spec()), mission
+    path = Path(text)
+    if path.suffix.lower() in (".yaml", ".yml", ".plan") or path.is_file():
+        mission = load_mission(path)
+        if mission.sim is None:
+            raise ConfigError(f"{text}: sim: expected a sim section with the world")
+        return WorldSource(build_world(mission.sim.world.spec()), mission, text)
+    return WorldSource(build_world(parse_world_spec(text)), None, text)
+
+
+@contextlib.contextmanager
+def publishing_node(
+    session: Any,
+    world: World,
+    pose: PoseSource,
+    vehicle_id: str,
+    params: RangefinderParams | None = None,
+    *,
+    seed: int = 0,
+) -> Iterator[tuple[RangefinderNode, Any]]:
+    """A started :class:`RangefinderNode` publishing on ``coaa/<vehicle_id>/sensor/scan``
+    of ``session``; yields (node, publisher) and stops both on exit."""
+    from coaa_offboard.zenoh_io.bridge import ScanPublisher
+
+    with ScanPublisher(session, vehicle_id) as pub:
+        node = RangefinderNode(world, pose, pub, params, seed=seed).start()
+        try:
+            yield node, pub
+        finally:
+            node.stop()
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -220,20 +339,25 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap.add_argument("--seed", type=int, default=0)
     args = ap.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(levelname)s %(message)s")
-    from coaa_offboard.zenoh_io.bridge import ScanPublisher
     from coaa_offboard.zenoh_io.config import ZenohSettings, open_session
 
     try:
-        world, mission = _world_of(args.mission)
-        params = RangefinderParams(rate_hz=args.rate_hz, range_max_m=mission.planner.r_obs_m)
+        source = load_world_source(args.mission)
+        params = source.sensor_params(args.rate_hz)
         settings = ZenohSettings(config_file=args.zenoh_config)
         session = open_session(settings)
     except ConfigError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
-    source = MavlinkPoseSource(args.mavlink)
-    with session, ScanPublisher(session, mission.sensor.vehicle_id) as pub:
-        node = RangefinderNode(world, source, pub, params, seed=args.seed).start()
+    pose = MavlinkPoseSource(args.mavlink)
+    world = source.world
+    with (
+        session,
+        publishing_node(session, world, pose, source.vehicle_id, params, seed=args.seed) as (
+            node,
+            pub,
+        ),
+    ):
         print(f"publishing scans of {world.name} on {pub.key_expr} at {args.rate_hz:g} Hz")
         try:
             while True:
@@ -241,6 +365,5 @@ def main(argv: Sequence[str] | None = None) -> int:
         except KeyboardInterrupt:
             pass
         finally:
-            node.stop()
-            source.close()
+            pose.close()
     return 0 if math.isfinite(node.published) else 1
