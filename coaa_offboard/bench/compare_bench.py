@@ -15,9 +15,11 @@ from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from coaa_offboard.core.params import PlannerParams, Trigger
 from coaa_offboard.sim.engine import Algorithm, RunResult, SimConfig, run_mission
-from coaa_offboard.sim.worlds import random_map
+from coaa_offboard.sim.worlds import factory_floor, palm_estate, random_map
 
 MAP_KINDS = ("scattered", "blocks", "forest", "maze")
 _FIELDS = (
@@ -31,6 +33,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--plot", type=Path, help="write a PNG of the four maps and paths")
     parser.add_argument("--seed", type=int, default=1, help="seed of the four maps")
     parser.add_argument("--max-time-s", type=float, default=400.0)
+    parser.add_argument(
+        "--sweep",
+        metavar="SEEDS",
+        help="comma-separated seeds: fly the 4 maps plus the palm estate and the factory for "
+        "each, and print a summary (success, collisions, flight-time and CPU ratios) instead",
+    )
 
 
 def _ratio(a: float, b: float) -> float | None:
@@ -75,6 +83,64 @@ def compare(seed: int, max_time_s: float) -> tuple[dict[str, Any], list[list[Run
     return {"seed": seed, "params": "PlannerParams() defaults (Table 1)", "maps": maps}, runs
 
 
+def _sweep_one(job: tuple[str, int, float]) -> dict[str, Any]:
+    kind, seed, max_time_s = job
+    if kind == "palm_estate":
+        world = palm_estate(seed)
+    elif kind == "factory_floor":
+        world = factory_floor(seed)
+    else:
+        world = random_map(kind, seed)
+    out: dict[str, Any] = {"world": kind, "seed": seed}
+    for name, algorithm in (
+        ("coaa", Algorithm.COAA),
+        ("continuous_astar", Algorithm.CONTINUOUS_ASTAR),
+    ):
+        r = run_mission(world, PlannerParams(), SimConfig(algorithm, max_time_s))
+        out[name] = {k: r.metrics()[k] for k in _FIELDS}
+    return out
+
+
+def sweep(seeds: list[int], max_time_s: float, workers: int = 2) -> dict[str, Any]:
+    """COAA* and continuous A* on the 4 maps, the palm estate and the factory, per seed."""
+    from concurrent.futures import ProcessPoolExecutor
+
+    kinds = (*MAP_KINDS, "palm_estate", "factory_floor")
+    jobs = [(k, s, max_time_s) for s in seeds for k in kinds]
+    with ProcessPoolExecutor(workers) as pool:
+        rows = list(pool.map(_sweep_one, jobs))
+    summary: dict[str, Any] = {}
+    for algo in ("coaa", "continuous_astar"):
+        summary[algo] = {
+            "flights": len(rows),
+            "successes": sum(bool(r[algo]["success"]) for r in rows),
+            "collisions": sum(int(r[algo]["collisions"]) for r in rows),
+        }
+    both = [r for r in rows if r["coaa"]["success"] and r["continuous_astar"]["success"]]
+    t = [r["coaa"]["flight_time_s"] / r["continuous_astar"]["flight_time_s"] for r in both]
+    plan = [
+        r["continuous_astar"]["planning_cpu_s"] / r["coaa"]["planning_cpu_s"]
+        for r in both
+        if r["coaa"]["planning_cpu_s"] > 0
+    ]
+    cpu = [r["continuous_astar"]["cpu_s"] / r["coaa"]["cpu_s"] for r in both]
+    summary["both_succeeded"] = len(both)
+    summary["flight_time_coaa_over_continuous"] = _stats(t)
+    summary["planning_cpu_continuous_over_coaa"] = _stats(plan)
+    summary["cpu_continuous_over_coaa"] = _stats(cpu)
+    return {"seeds": seeds, "summary": summary, "flights": rows}
+
+
+def _stats(values: list[float]) -> dict[str, float | None]:
+    if not values:
+        return {"median": None, "min": None, "max": None}
+    return {
+        "median": round(float(np.median(values)), 3),
+        "min": round(float(np.min(values)), 3),
+        "max": round(float(np.max(values)), 3),
+    }
+
+
 def plot(runs: list[list[RunResult]], seed: int, path: Path) -> None:
     import matplotlib
 
@@ -101,6 +167,21 @@ def plot(runs: list[list[RunResult]], seed: int, path: Path) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    if args.sweep:
+        seeds = [int(x) for x in args.sweep.split(",") if x.strip()]
+        swept = sweep(seeds, args.max_time_s)
+        if args.json:
+            print(json.dumps(swept))
+        else:
+            for r in swept["flights"]:
+                c, a = r["coaa"], r["continuous_astar"]
+                print(
+                    f"{r['world']:>14} seed {r['seed']}: COAA* ok={c['success']} "
+                    f"{c['flight_time_s']:.1f} s, continuous A* ok={a['success']} "
+                    f"{a['flight_time_s']:.1f} s"
+                )
+            print(json.dumps(swept["summary"], indent=1))
+        return 0
     result, runs = compare(args.seed, args.max_time_s)
     if args.plot:
         plot(runs, args.seed, args.plot)
