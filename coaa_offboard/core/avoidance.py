@@ -231,6 +231,28 @@ def braking_speed(distance_m: float, accel_m_s2: float, latency_s: float) -> flo
     return float(a * (np.sqrt(t * t + 2.0 * distance_m / a) - t))
 
 
+def occupied_within(
+    occupied: NDArray[np.bool_], spec: GridSpec, position_ne_m: Vec, radius_m: float
+) -> ClosestObstacles:
+    """Every occupied cell within ``radius_m`` (distance to the cell's edge), nearest first."""
+    res = spec.resolution_m
+    ci, cj = spec.world_to_cell(position_ne_m[0], position_ne_m[1])
+    half = int(np.ceil(radius_m / res)) + 1
+    i0, i1 = max(int(ci) - half, 0), min(int(ci) + half + 1, spec.n_rows)
+    j0, j1 = max(int(cj) - half, 0), min(int(cj) + half + 1, spec.n_cols)
+    if i0 >= i1 or j0 >= j1:
+        return _NONE
+    ii, jj = np.nonzero(occupied[i0:i1, j0:j1])
+    if ii.size == 0:
+        return _NONE
+    n = spec.origin_n_m + (ii + i0 + 0.5) * res
+    e = spec.origin_e_m + (jj + j0 + 0.5) * res
+    d = np.maximum(np.hypot(n - position_ne_m[0], e - position_ne_m[1]) - 0.5 * res, 1e-3)
+    keep = d <= radius_m
+    order = np.argsort(d[keep], kind="stable")
+    return ClosestObstacles(np.stack([n[keep], e[keep]], axis=1)[order], d[keep][order])
+
+
 def limit_approach(
     velocity_ne_m_s: Vec,
     position_ne_m: Vec,
@@ -238,20 +260,29 @@ def limit_approach(
     margin_m: float,
     accel_m_s2: float,
     latency_s: float,
+    iterations: int = 4,
 ) -> Vec:
-    """Cap the part of a command that closes on each of the closest obstacles at the
-    braking speed for the distance left beyond ``margin_m`` (the tangential part is kept).
+    """Cap the part of a command that closes on each obstacle at the braking speed for the
+    distance left beyond ``margin_m``; the tangential part is kept.
 
     The paper's sigmoid (Eq. 10) assumes the vehicle follows the command at once; a PX4
     multirotor needs about a second and several metres to stop from 5 m/s (PX4_FACTS.md), so
     without this the vector field turns away too late (measured in the simulator: the vehicle
-    slid into a door frame at 4 m/s).
+    slid into a door frame at 4 m/s, and into room corners). Each pass removes the largest
+    excess; a few passes satisfy every obstacle of a wall or a corner.
     """
     v = np.array(velocity_ne_m_s, dtype=np.float64)
-    for k in range(obstacles.count):
-        u = _unit(obstacles.points_ne_m[k] - position_ne_m)
-        closing = float(np.dot(v, u))
-        allowed = braking_speed(float(obstacles.distances_m[k]) - margin_m, accel_m_s2, latency_s)
-        if closing > allowed:
-            v -= (closing - allowed) * u
+    if obstacles.count == 0:
+        return v
+    diff = obstacles.points_ne_m - position_ne_m
+    u = diff / np.maximum(np.hypot(diff[:, 0], diff[:, 1]), 1e-9)[:, None]
+    dist = np.maximum(obstacles.distances_m - margin_m, 0.0)
+    a, t = accel_m_s2, latency_s
+    allowed = a * (np.sqrt(t * t + 2.0 * dist / a) - t)
+    for _ in range(iterations):
+        excess = u @ v - allowed
+        k = int(np.argmax(excess))
+        if excess[k] <= 1e-12:
+            break
+        v -= excess[k] * u[k]
     return v

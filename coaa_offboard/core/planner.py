@@ -35,6 +35,7 @@ from coaa_offboard.core.avoidance import (
     avoidance_command,
     closest_obstacles,
     limit_approach,
+    occupied_within,
     sigmoid_speed,
 )
 from coaa_offboard.core.filters import VelocityFilter, make_filter
@@ -51,6 +52,12 @@ Vec = NDArray[np.float64]
 _LEG_BAND = 0.35
 """Half-width of the band checked clear around a straight leg, as a fraction of the A*
 inflation (0.25 let the vehicle graze a palm, 0.5 made it refuse gaps A* had found: measured)."""
+
+
+_BRAKE_MARGIN = 0.65
+"""Braking stops short of obstacles by this fraction of the A* inflation (the vehicle radius
+plus a little, 0.59 m by default). Measured with ``coaa-bench compare --sweep 1,2,3``: 1.0 left
+the vehicle stuck in factory doorways, 0.5 let continuous A* graze; 0.65 gave 18/18 each."""
 
 
 def _unit(v: Vec) -> Vec:
@@ -258,6 +265,9 @@ class Planner:
         self._v_a = params.v_max_m_s
         self._position = np.zeros(2)
         self._obstacles = ClosestObstacles(np.zeros((0, 2)), np.zeros(0))
+        # Obstacles beyond this cannot need braking yet at V_max.
+        v, a, t = params.v_max_m_s, max(params.brake_accel_m_s2, 1e-3), params.brake_latency_s
+        self._brake_range_m = inflation_m + v * t + v * v / (2.0 * a)
         self._initialised = False
 
     # ------------------------------------------------------------------ mission
@@ -433,11 +443,14 @@ class Planner:
             command = self.filter.step(target_velocity, dt)
             if self.params.brake_accel_m_s2 > 0.0 and self._obstacles.count:
                 # After the filter: braking must not wait for the smoothing (Eq. 12).
+                near = occupied_within(
+                    self.grid.occupied, self.grid.spec, self._position, self._brake_range_m
+                )
                 capped = limit_approach(
                     command,
                     self._position,
-                    self._obstacles,
-                    self.inflation_m,
+                    near,
+                    _BRAKE_MARGIN * self.inflation_m,
                     self.params.brake_accel_m_s2,
                     self.params.brake_latency_s,
                 )
