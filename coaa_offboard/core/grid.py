@@ -130,8 +130,12 @@ class OccupancyGrid:
         mark_samples(free_mask, x0, y0, dn, de, free_len / res, 0.5)
 
         if np.any(is_hit):
-            hn = sn + dn[is_hit] * r[is_hit]
-            he = se + de[is_hit] * r[is_hit]
+            # A return lies on the obstacle's surface; a tenth of a cell further along the
+            # beam is inside it. Without the nudge, a surface on a cell boundary (grid-aligned
+            # walls) put returns on the free side by rounding, and the wall never settled.
+            r_in = r[is_hit] + 0.1 * res
+            hn = sn + dn[is_hit] * r_in
+            he = se + de[is_hit] * r_in
             hi, hj = self.spec.world_to_cell(hn, he)
             hi, hj = np.clip(hi - i0, 0, size - 1), np.clip(hj - j0, 0, size - 1)
             hit_mask[hi, hj] = True

@@ -151,3 +151,18 @@ def test_compiled_free_marking_matches_numpy_sampling() -> None:
                 np.floor(x0 + np.cos(a) * t).astype(int), np.floor(y0 + np.sin(a) * t).astype(int)
             ] = True
         assert np.array_equal(mask, ref)
+
+
+def test_return_on_a_cell_boundary_marks_the_obstacle_side() -> None:
+    """A wall whose surface lies exactly on a cell boundary: every return must mark the
+    cell behind the surface, never the free cell in front of it."""
+    grid = _grid()  # cells of 0.5 m from -20 m: 5.0 m is a boundary
+    n = 31
+    angles = np.linspace(-0.5, 0.5, n)
+    ranges = 5.0 / np.cos(angles) - 0.1  # sensor at north 0.1 m, wall surface at north 5.0
+    scan = Scan(0.0, float(angles[0]), float(angles[1] - angles[0]), 0.1, 10.0, ranges)
+    grid.integrate_scan(scan, 0.1, 0.0, 0.0, 10.0)
+    ii, _ = np.nonzero(grid.occupied)
+    cn, _ = grid.spec.cell_to_world(ii, np.zeros_like(ii))
+    assert ii.size > 0
+    assert np.all(cn == 5.25)  # the cell [5.0, 5.5), behind the surface
