@@ -159,7 +159,9 @@ def test_return_on_a_cell_boundary_marks_the_obstacle_side() -> None:
     grid = _grid()  # cells of 0.5 m from -20 m: 5.0 m is a boundary
     n = 31
     angles = np.linspace(-0.5, 0.5, n)
-    ranges = 5.0 / np.cos(angles) - 0.1  # sensor at north 0.1 m, wall surface at north 5.0
+    # Sensor at north 0.1 m, wall surface at north 5.0; returns a few ulps short of the
+    # surface, as a ray caster's rounding gives them.
+    ranges = 4.9 / np.cos(angles) - 1e-12
     scan = Scan(0.0, float(angles[0]), float(angles[1] - angles[0]), 0.1, 10.0, ranges)
     grid.integrate_scan(scan, 0.1, 0.0, 0.0, 10.0)
     ii, _ = np.nonzero(grid.occupied)
