@@ -368,6 +368,28 @@ class MavsdkAutopilot:
     async def return_to_launch(self) -> None:
         await self._action.return_to_launch()
 
+    def attitude_battery(self) -> dict[str, float]:
+        """Roll, pitch [deg] and battery (``battery_remaining`` fraction, ``battery_v``)
+        from MAVSDK's native getters, which return the latest stored value (no waiting on
+        the vehicle); NaN when unknown. Polled at the telemetry rate (10 Hz) instead of
+        subscribing, which would wake the event loop at the ATTITUDE rate (50-100 Hz)."""
+        nan = math.nan
+        tel = None if self._telemetry_plugin is None else self._telemetry_plugin._plugin
+        if tel is None:
+            return {}
+        try:
+            att = tel.attitude_euler()
+            bat = tel.battery()
+        except Exception:  # telemetry extras must never break the flight
+            return {}
+        remaining = float(bat.remaining_percent)
+        return {
+            "roll_deg": float(att.roll_deg),
+            "pitch_deg": float(att.pitch_deg),
+            "battery_remaining": remaining / 100.0 if math.isfinite(remaining) else nan,
+            "battery_v": float(bat.voltage_v),
+        }
+
     def emergency_hold(self) -> None:
         from mavsdk.plugins.offboard import PositionNedYaw
 

@@ -1,5 +1,8 @@
-"""``coaa-fly MISSION [--connect URL] [--sim] [--zenoh-config FILE] [--log-dir DIR]
-[--rate-hz N]``: fly a mission file on PX4 through MAVSDK offboard with COAA*.
+"""``coaa-fly MISSION [--connect URL] [--sim] [--zenoh-config FILE] [--vehicle ID]
+[--log-dir DIR] [--rate-hz N]``: fly a mission file on PX4 through MAVSDK offboard with COAA*.
+
+The flight is published on Zenoh (``coaa/<vehicle>/telemetry/*``, ``events``, and the
+``status`` / ``map`` queryables; docs/zenoh.md, :mod:`.zenoh_telemetry`).
 
 Exit codes: 0 mission complete; 2 bad input (mission file, options; nothing was sent to
 the vehicle); 130 / 143 stopped by SIGINT / SIGTERM; 1 any other abort.
@@ -10,6 +13,7 @@ from __future__ import annotations
 import argparse
 import asyncio
 import contextlib
+import dataclasses
 import logging
 import math
 import signal
@@ -29,9 +33,10 @@ from coaa_offboard.app.executor import (
     FlightResult,
     PlannerLike,
     Progress,
+    TeeRecorder,
     make_mission_planner,
 )
-from coaa_offboard.app.flightlog import FlightLog
+from coaa_offboard.app.flightlog import FlightLog, tick_stats_ms
 from coaa_offboard.errors import ConfigError
 from coaa_offboard.mission import load_mission
 from coaa_offboard.mission.schema import Mission
@@ -50,6 +55,8 @@ class FlyOptions:
     connect_url: str = DEFAULT_CONNECT
     sim: bool = False
     zenoh_config: Path | None = None
+    vehicle_id: str | None = None
+    """Overrides the mission's ``sensor.vehicle_id`` (keys ``coaa/<vehicle>/...``)."""
     log_dir: Path | None = None
     rate_hz: float = 20.0
     progress: bool = True
@@ -80,6 +87,20 @@ def executor_config(mission: Mission, opts: FlyOptions, connect_url: str) -> Exe
     }
     kwargs.update(opts.overrides)
     return ExecutorConfig(**kwargs)
+
+
+def with_vehicle(mission: Mission, vehicle_id: str | None) -> Mission:
+    """``mission`` flown as ``vehicle_id`` (ConfigError naming ``--vehicle`` if invalid)."""
+    if vehicle_id is None or vehicle_id == mission.sensor.vehicle_id:
+        return mission
+    from coaa_offboard.zenoh_io.keys import check_vehicle_id
+
+    try:
+        check_vehicle_id(vehicle_id)
+    except ValueError as exc:
+        raise ConfigError(f"--vehicle: {exc}") from None
+    sensor = mission.sensor.model_copy(update={"vehicle_id": vehicle_id})
+    return mission.model_copy(update={"sensor": sensor})
 
 
 def _progress_text(p: Progress) -> str:
@@ -113,14 +134,32 @@ async def run_flight(
     wrap_planner: Callable[[PlannerLike], PlannerLike] | None = None,
     on_executor: Callable[[Executor], None] | None = None,
 ) -> FlightOutcome:
-    """Fly ``mission``; with ``sim_stack`` (a started :class:`SimStack`) against it."""
+    """Fly ``mission``; with ``sim_stack`` (a started :class:`SimStack`) against it.
+
+    The app's Zenoh session: with ``opts.zenoh_config``, that file (also with a sim stack);
+    else, with a sim stack, a loopback peer connected to the stack's endpoint; else the
+    built-in loopback default. Telemetry and the queryables go out on that session.
+    """
+    from coaa_offboard.app.zenoh_telemetry import (
+        ZenohRecorder,
+        map_snapshot,
+        state_message,
+        status_snapshot,
+    )
     from coaa_offboard.zenoh_io.bridge import ScanBridge
     from coaa_offboard.zenoh_io.config import ZenohSettings, open_session
+    from coaa_offboard.zenoh_io.telemetry import StatusQueryable, TelemetryPublisher
+
+    mission = with_vehicle(mission, opts.vehicle_id)
+    vehicle = mission.sensor.vehicle_id
 
     log_dir = opts.log_dir or Path("flights") / f"{mission.name}-{time.strftime('%Y%m%d-%H%M%S')}"
     if sim_stack is not None:
         connect_url = sim_stack.connect_url
-        settings = ZenohSettings(connect=(sim_stack.zenoh_endpoint,))
+        if opts.zenoh_config is not None or sim_stack.zenoh_endpoint is None:
+            settings = ZenohSettings(config_file=opts.zenoh_config or sim_stack.zenoh_config)
+        else:
+            settings = ZenohSettings(connect=(sim_stack.zenoh_endpoint,))
         origin = None
         if mission.frame == "geodetic":
             origin = mission.sim_home
@@ -134,19 +173,27 @@ async def run_flight(
         planner = wrap_planner(planner)
     flight_log = FlightLog(log_dir)
     session = open_session(settings)
-    with session, ScanBridge(session, mission.sensor.vehicle_id) as bridge:
-        if bridge.key_expr != mission.sensor.key:
-            raise ConfigError(
-                f"mission {mission.name!r}: sensor.zenoh_key: expected the project's scan key "
-                f"{bridge.key_expr!r} form, got {mission.sensor.key!r}"
-            )
+    with (
+        session,
+        ScanBridge(session, vehicle, key=mission.sensor.key) as bridge,
+        TelemetryPublisher(session, vehicle) as publisher,
+    ):
+        zenoh_rec = ZenohRecorder(publisher, [(w.north_m, w.east_m) for w in planner.mission])
         executor = Executor(
             autopilot if autopilot is not None else MavsdkAutopilot(),
             planner,
             BridgeScanSource(bridge),
             config,
-            recorder=flight_log,
+            recorder=TeeRecorder(flight_log, zenoh_rec),
         )
+        grid = planner.grid
+        queryable = StatusQueryable(
+            session,
+            vehicle,
+            status=lambda: status_snapshot(executor, vehicle),
+            map_snapshot=lambda: map_snapshot(grid, vehicle),
+        )
+        extras = getattr(executor.autopilot, "attitude_battery", None)
         if on_executor is not None:
             on_executor(executor)
         loop = asyncio.get_running_loop()
@@ -157,18 +204,33 @@ async def run_flight(
                 installed.append(sig)
         try:
             async with asyncio.TaskGroup() as tg:
-                shower = tg.create_task(_show_progress(executor)) if opts.progress else None
+                side = [tg.create_task(zenoh_rec.run_state(executor.autopilot.telemetry, extras))]
+                if opts.progress:
+                    side.append(tg.create_task(_show_progress(executor)))
                 try:
                     result = await executor.run()
                 finally:
-                    if shower is not None:
-                        shower.cancel()
+                    for task in side:
+                        task.cancel()
+            # The last state and the end events (mission_complete, abort) go out too.
+            zenoh_rec.sink.publish_state(
+                state_message(executor.autopilot.telemetry(), executor.state, extras and extras())
+            )
+            publisher.flush(1.0)
         finally:
+            queryable.close()
             for sig in installed:
                 loop.remove_signal_handler(sig)
             with contextlib.suppress(Exception):
                 await executor.autopilot.close()
-    extra: dict[str, Any] = {"mission": mission.name, "rate_hz": opts.rate_hz}
+    extra: dict[str, Any] = {
+        "mission": mission.name,
+        "vehicle": vehicle,
+        "rate_hz": opts.rate_hz,
+        "jit_warmup_s": None if executor.warmup_s is None else round(executor.warmup_s, 3),
+        "tick_timing": tick_stats_ms(executor.tick_trace),
+        "telemetry": dataclasses.asdict(publisher.stats()),
+    }
     if sim_stack is not None:
         truth = sim_stack.truth()
         extra["collisions"] = truth.collisions
@@ -205,7 +267,18 @@ def build_parser() -> argparse.ArgumentParser:
         action="store_true",
         help="start the mock PX4 and the simulated rangefinder (world from the mission)",
     )
-    ap.add_argument("--zenoh-config", type=Path, metavar="FILE", help="Zenoh JSON5 config")
+    ap.add_argument(
+        "--zenoh-config",
+        type=Path,
+        metavar="FILE",
+        help="Zenoh JSON5 config (also with --sim: the simulated rangefinder and the app "
+        "both join that network; default: loopback only, multicast off)",
+    )
+    ap.add_argument(
+        "--vehicle",
+        metavar="ID",
+        help="vehicle id for the Zenoh keys coaa/<ID>/... (overrides sensor.vehicle_id)",
+    )
     ap.add_argument("--log-dir", type=Path, metavar="DIR", help="where logs and summary go")
     ap.add_argument(
         "--rate-hz", type=float, default=20.0, help="control loop rate, 1-50 (default 20)"
@@ -224,6 +297,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             raise ConfigError(f"{args.zenoh_config}: Zenoh config file not found")
         if args.sim and mission.sim is None:
             raise ConfigError(f"{args.mission}: sim: --sim needs a sim section with the world")
+        mission = with_vehicle(mission, args.vehicle)
     except ConfigError as exc:
         print(f"coaa-fly: {exc}", file=sys.stderr)
         return EXIT_USAGE
@@ -231,6 +305,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         connect_url=args.connect,
         sim=args.sim,
         zenoh_config=args.zenoh_config,
+        vehicle_id=args.vehicle,
         log_dir=args.log_dir,
         rate_hz=args.rate_hz,
         progress=not args.no_progress,
@@ -247,10 +322,13 @@ def main(argv: Sequence[str] | None = None) -> int:
         if opts.sim:
             from coaa_offboard.app.sim_stack import SimStack
 
-            with SimStack(mission, ready_after_s=opts.sim_ready_after_s) as stack:
+            with SimStack(
+                mission, ready_after_s=opts.sim_ready_after_s, zenoh_config=opts.zenoh_config
+            ) as stack:
+                where = stack.zenoh_endpoint or f"from {opts.zenoh_config}"
                 print(
                     f"coaa-fly: --sim: mock PX4 -> {stack.connect_url}, scans of world "
-                    f"{stack.world.name!r} on Zenoh {stack.zenoh_endpoint}",
+                    f"{stack.world.name!r} on {mission.sensor.key} (Zenoh {where})",
                     file=sys.stderr,
                 )
                 outcome = asyncio.run(run_flight(mission, opts, sim_stack=stack))

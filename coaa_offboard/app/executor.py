@@ -31,7 +31,7 @@ import logging
 import math
 import time
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any, Literal, Protocol
 
@@ -155,6 +155,29 @@ class ScanReading:
     received_s: float
 
 
+@dataclass(frozen=True)
+class ScanStamp:
+    """Which scan a planner step used (so scan-to-setpoint latency can be measured).
+
+    Parameters
+    ----------
+    seq
+        The scan source's sequence number (1, 2, ... in order of arrival).
+    timestamp_s
+        The scan's own ``timestamp_s`` (sender's clock) [s].
+    received_s
+        Executor clock when the scan arrived [s].
+    new
+        True when the step integrated this scan; False when no newer scan had arrived and
+        the step ran on the map as it was (the stamp is then of the last scan integrated).
+    """
+
+    seq: int
+    timestamp_s: float
+    received_s: float
+    new: bool
+
+
 class ScanSource(Protocol):
     def latest(self) -> ScanReading | None:
         """The newest scan (not consumed), or None before the first."""
@@ -196,9 +219,20 @@ class FlightRecorder(Protocol):
 
     def telemetry(self, now_s: float, tel: Telemetry) -> None: ...
 
-    def command(self, now_s: float, setpoint: OffboardSetpoint, fresh: bool) -> None: ...
+    def command(
+        self,
+        now_s: float,
+        setpoint: OffboardSetpoint,
+        fresh: bool,
+        *,
+        scan: ScanStamp | None = None,
+        hold: str = "",
+    ) -> None:
+        """A command was sent at ``now_s``; ``scan`` is the scan behind the planner output
+        it was shaped from, ``hold`` why it is a position hold ("" when moving)."""
 
-    def planner(self, now_s: float, out: PlannerOutput) -> None: ...
+    def planner(self, now_s: float, out: PlannerOutput, *, scan: ScanStamp | None = None) -> None:
+        """A planner step's output, collected at ``now_s``; ``scan`` is the scan it used."""
 
 
 class NullRecorder:
@@ -211,11 +245,54 @@ class NullRecorder:
     def telemetry(self, now_s: float, tel: Telemetry) -> None:
         pass
 
-    def command(self, now_s: float, setpoint: OffboardSetpoint, fresh: bool) -> None:
+    def command(
+        self,
+        now_s: float,
+        setpoint: OffboardSetpoint,
+        fresh: bool,
+        *,
+        scan: ScanStamp | None = None,
+        hold: str = "",
+    ) -> None:
         pass
 
-    def planner(self, now_s: float, out: PlannerOutput) -> None:
+    def planner(self, now_s: float, out: PlannerOutput, *, scan: ScanStamp | None = None) -> None:
         pass
+
+
+class TeeRecorder:
+    """Report to several recorders in turn (the flight log and Zenoh telemetry)."""
+
+    def __init__(self, *recorders: FlightRecorder) -> None:
+        self.recorders = recorders
+
+    def event(self, now_s: float, name: str, **fields: Any) -> None:
+        for r in self.recorders:
+            r.event(now_s, name, **fields)
+
+    def state(self, now_s: float, state: State) -> None:
+        for r in self.recorders:
+            r.state(now_s, state)
+
+    def telemetry(self, now_s: float, tel: Telemetry) -> None:
+        for r in self.recorders:
+            r.telemetry(now_s, tel)
+
+    def command(
+        self,
+        now_s: float,
+        setpoint: OffboardSetpoint,
+        fresh: bool,
+        *,
+        scan: ScanStamp | None = None,
+        hold: str = "",
+    ) -> None:
+        for r in self.recorders:
+            r.command(now_s, setpoint, fresh, scan=scan, hold=hold)
+
+    def planner(self, now_s: float, out: PlannerOutput, *, scan: ScanStamp | None = None) -> None:
+        for r in self.recorders:
+            r.planner(now_s, out, scan=scan)
 
 
 @dataclass(frozen=True)
@@ -244,6 +321,11 @@ class ExecutorConfig:
         Abort when the loop was frozen for this long (the watchdog held meanwhile) [s].
     link_timeout_s
         No telemetry for this long means the link is lost [s].
+    warm_up_jit
+        Compile (or load) the planner's numba kernels during PREFLIGHT, before arming, so
+        the first replan in flight does not stall (:mod:`.warmup`).
+    warmup_timeout_s
+        PREFLIGHT fails when the warm-up takes longer than this [s].
     """
 
     altitude_m: float
@@ -268,6 +350,8 @@ class ExecutorConfig:
     planner_stall_abort_s: float = 2.0
     freeze_abort_s: float = 1.0
     link_timeout_s: float = 1.5
+    warm_up_jit: bool = True
+    warmup_timeout_s: float = 120.0
     shaping: ShapingParams = field(default_factory=ShapingParams)
 
     def __post_init__(self) -> None:
@@ -420,6 +504,11 @@ class Executor:
         self.astar_calls = 0
         self.last_step_s = 0.0
         self.max_step_s = 0.0
+        self.scans_used = 0
+        self.warmup_s: float | None = None
+        self.exit_reason: str | None = None
+        self._out_scan: ScanStamp | None = None
+        self.tick_trace: list[tuple[float, float, float, float, float]] = []
 
     # ------------------------------------------------------------------ public
     def request_stop(self, reason: str = "stop requested") -> None:
@@ -470,8 +559,13 @@ class Executor:
         self._tasks.append(tg.create_task(self.autopilot.run_telemetry(), name="telemetry"))
 
         self._enter(State.PREFLIGHT)
+        warm: asyncio.Future[float] | None = None
+        if cfg.warm_up_jit:  # compiles on the planner thread while the vehicle gets ready
+            warm = asyncio.get_running_loop().run_in_executor(self._planner_pool, self._warm_up)
         await self.autopilot.wait_healthy(cfg.health_timeout_s)
         await self._wait_first_scan()
+        if warm is not None:
+            await self._finish_warm_up(warm)
 
         self._enter(State.ARM)
         async with self._step_timeout(cfg.arm_timeout_s, "arm"):
@@ -535,6 +629,32 @@ class Executor:
                 raise Interrupted(f"{self._stop_reason} while waiting for {what}")
             await self.clock.sleep(0.05)
 
+    def _warm_up(self) -> float:
+        from coaa_offboard.app.warmup import warm_up_kernels
+
+        params = getattr(self.planner, "params", None)
+        inflation = float(getattr(self.planner, "inflation_m", 0.65))
+        return warm_up_kernels(params, inflation, self.planner.grid.spec.resolution_m)
+
+    async def _finish_warm_up(self, warm: asyncio.Future[float]) -> None:
+        """Wait for the JIT warm-up (PreflightError when it takes too long: better on the
+        ground than a planner stall in the air)."""
+        t0 = time.perf_counter()
+        try:
+            async with asyncio.timeout(self.config.warmup_timeout_s):
+                self.warmup_s = await asyncio.shield(warm)
+        except TimeoutError:
+            raise PreflightError(
+                f"compiling the planner kernels took longer than "
+                f"{self.config.warmup_timeout_s:.0f} s"
+            ) from None
+        self.recorder.event(
+            self.clock.now(),
+            "jit_warmup",
+            warmup_s=round(self.warmup_s, 4),
+            waited_s=round(time.perf_counter() - t0, 4),
+        )
+
     async def _wait_first_scan(self) -> None:
         cfg = self.config
         deadline = self.clock.now() + cfg.first_scan_timeout_s
@@ -580,7 +700,7 @@ class Executor:
         if self.watchdog is not None:
             self.watchdog.feed()
         self._send_times.append(now)
-        self.recorder.command(now, sp, True)
+        self.recorder.command(now, sp, True, scan=self._out_scan, hold=self._holding_why)
         if len(self._send_times) >= 2:
             window = self._send_times[-min(len(self._send_times), 20) :]
             span = window[-1] - window[0]
@@ -639,6 +759,8 @@ class Executor:
         last_seq = 0
         pending: asyncio.Future[PlannerOutput] | None = None
         pending_since = 0.0
+        pending_scan: ScanStamp | None = None
+        integrated: ScanStamp | None = None
         out: PlannerOutput | None = None
         next_t = self.clock.now()
         while True:
@@ -646,7 +768,9 @@ class Executor:
             delay = next_t - self.clock.now()
             if delay < -period:
                 next_t = self.clock.now()  # fell behind: do not burst to catch up
+            t_due = time.perf_counter() + max(delay, 0.0)
             await self.clock.sleep(max(delay, 0.0))
+            t_woke = time.perf_counter()
             now = self.clock.now()
             tel = self.autopilot.telemetry()
 
@@ -688,6 +812,7 @@ class Executor:
             if pending is not None and pending.done():
                 out = pending.result()
                 pending = None
+                self._out_scan = pending_scan
                 if self._take_output(now, out, tg):
                     self._send_now(self._hold_here(tel, "done"))
                     return
@@ -723,7 +848,9 @@ class Executor:
                     (float(v[0]), float(v[1]), 0.0),
                     self._yaw_deg,
                 )
+            t_send = time.perf_counter()
             self._send_now(sp)
+            t_sent = time.perf_counter()
             self.recorder.telemetry(now, tel)
             self._update_progress(tel)
 
@@ -733,6 +860,13 @@ class Executor:
                 if reading is not None and reading.seq != last_seq:
                     last_seq = reading.seq
                     scan = reading.scan
+                    self.scans_used += 1
+                    integrated = ScanStamp(
+                        reading.seq, reading.scan.timestamp_s, reading.received_s, True
+                    )
+                    pending_scan = integrated
+                elif integrated is not None:
+                    pending_scan = replace(integrated, new=False)
                 state = VehicleState2D(
                     np.array(tel.position_ned_m[:2], dtype=np.float64),
                     np.array(tel.velocity_ned_m_s[:2], dtype=np.float64),
@@ -743,12 +877,13 @@ class Executor:
                     self._planner_pool, self._step_planner, plans, state, scan, now
                 )
                 pending_since = now
+            self.tick_trace.append((t_due, t_woke, t_send, t_sent, time.perf_counter()))
 
     def _take_output(self, now: float, out: PlannerOutput, tg: asyncio.TaskGroup) -> bool:
         """Book-keeping of one planner output; True when the mission is complete."""
         self._last_out = out
         self.max_step_s = max(self.max_step_s, self.last_step_s)
-        self.recorder.planner(now, out)
+        self.recorder.planner(now, out, scan=self._out_scan)
         self.astar_calls = out.status.astar_calls
         for ev in out.status.events:
             self.recorder.event(now, "planner", what=ev)
@@ -832,6 +967,7 @@ class Executor:
         trips = 0 if self.watchdog is None else len(self.watchdog.trips)
         if error is None:
             final = State.DONE
+            self.exit_reason = "mission_complete"
             self._enter(final)
             return FlightResult(
                 "mission_complete",
@@ -840,6 +976,14 @@ class Executor:
                 trips, True,
             )  # fmt: skip
         failed_in = self.state
+        self.exit_reason = exit_reason_of(error)
+        self.recorder.event(
+            self.clock.now(),
+            "abort",
+            reason=self.exit_reason,
+            message=str(error),
+            state=failed_in.value,
+        )
         self._enter(State.ABORT)
         return FlightResult(
             exit_reason_of(error),

@@ -15,7 +15,7 @@ from typing import IO, Any
 import numpy as np
 
 from coaa_offboard.app.autopilot import Telemetry
-from coaa_offboard.app.executor import FlightResult, State
+from coaa_offboard.app.executor import FlightResult, ScanStamp, State
 from coaa_offboard.app.setpoints import OffboardSetpoint
 from coaa_offboard.core.grid import OccupancyGrid
 from coaa_offboard.core.planner import PlannerOutput
@@ -40,6 +40,34 @@ def interval_stats_ms(times_s: list[float]) -> dict[str, float | None]:
         "max_ms": round(float(d.max()), 2),
         "count": int(d.size),
     }
+
+
+def tick_stats_ms(
+    trace: list[tuple[float, float, float, float, float]],
+) -> dict[str, dict[str, float | None]]:
+    """Where a FOLLOW tick's time goes (``Executor.tick_trace``, perf_counter): ``wake_late``
+    (sleep overshoot: the loop or the whole machine was not scheduled), ``pre_send``
+    (checks before the send), ``send`` (the native MAVSDK call) and ``post_send`` (log,
+    telemetry, starting the planner step); p50/p99/max [ms]."""
+    out: dict[str, dict[str, float | None]] = {}
+    arr = np.asarray(trace, dtype=np.float64).reshape(-1, 5)
+    parts = {
+        "wake_late": arr[:, 1] - arr[:, 0],
+        "pre_send": arr[:, 2] - arr[:, 1],
+        "send": arr[:, 3] - arr[:, 2],
+        "post_send": arr[:, 4] - arr[:, 3],
+    }
+    for name, d in parts.items():
+        if d.size == 0:
+            out[name] = {"p50_ms": None, "p99_ms": None, "max_ms": None}
+            continue
+        ms = d * 1000.0
+        out[name] = {
+            "p50_ms": round(float(np.percentile(ms, 50)), 3),
+            "p99_ms": round(float(np.percentile(ms, 99)), 3),
+            "max_ms": round(float(ms.max()), 3),
+        }
+    return out
 
 
 class FlightLog:
@@ -100,10 +128,22 @@ class FlightLog:
                 },
             )
 
-    def command(self, now_s: float, setpoint: OffboardSetpoint, fresh: bool) -> None:
-        self._write(now_s, "command", {"fresh": fresh, **setpoint.as_dict()})
+    def command(
+        self,
+        now_s: float,
+        setpoint: OffboardSetpoint,
+        fresh: bool,
+        *,
+        scan: ScanStamp | None = None,
+        hold: str = "",
+    ) -> None:
+        self._write(
+            now_s,
+            "command",
+            {"fresh": fresh, **setpoint.as_dict(), "scan_seq": None if scan is None else scan.seq},
+        )
 
-    def planner(self, now_s: float, out: PlannerOutput) -> None:
+    def planner(self, now_s: float, out: PlannerOutput, *, scan: ScanStamp | None = None) -> None:
         st = out.status
         if math.isfinite(st.d1_m):
             self.min_obstacle_m = min(self.min_obstacle_m, st.d1_m)
@@ -120,6 +160,12 @@ class FlightLog:
                 "stuck": st.stuck,
                 "astar_calls": st.astar_calls,
                 "replan_pending": st.replan_pending,
+                # The scan this step used: its seq, its own stamp (sender's clock) and when
+                # it arrived (executor clock), for exact scan-to-setpoint latency.
+                "scan_seq": None if scan is None else scan.seq,
+                "scan_t_s": None if scan is None else scan.timestamp_s,
+                "scan_rx_s": None if scan is None else round(scan.received_s, 4),
+                "scan_new": None if scan is None else scan.new,
             },
         )
 

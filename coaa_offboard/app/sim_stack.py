@@ -4,7 +4,10 @@
 (sending to 14540 if that port is free, else to a free port), opens its own Zenoh session
 listening on a free ``tcp/127.0.0.1`` port, and runs a
 :class:`~coaa_offboard.sim.rangefinder_node.RangefinderNode` publishing scans of the
-mission's world on the mission's sensor key. The app connects to both like it would to a
+mission's world on the mission's sensor key. With ``zenoh_config`` (``coaa-fly --sim
+--zenoh-config FILE``) the sim's session is opened from that file instead, so several
+simulated vehicles can join one router (give the file client mode, or no fixed listen port:
+the app opens a second session from the same file). The app connects to both like it would to a
 real vehicle (MAVSDK over UDP, a second Zenoh session over TCP); nothing is shared in
 memory. A truth thread watches the mock's ground truth against the world for
 ``collisions`` and ``min_clearance_m``.
@@ -16,6 +19,7 @@ import math
 import socket
 import threading
 from dataclasses import dataclass
+from pathlib import Path
 from types import TracebackType
 from typing import Any
 
@@ -115,6 +119,9 @@ class SimStack:
         Rangefinder model; default range R_OBS of the mission, 10 Hz.
     mock_params
         PX4 parameter overrides for the mock.
+    zenoh_config
+        The user's Zenoh JSON5 config for the sim's session; default a loopback peer
+        listening on a free port (:attr:`zenoh_endpoint`).
     """
 
     def __init__(
@@ -127,8 +134,10 @@ class SimStack:
         sensor: RangefinderParams | None = None,
         mock_params: dict[str, float] | None = None,
         seed: int = 0,
+        zenoh_config: Path | None = None,
     ) -> None:
         self.mission = mission
+        self.zenoh_config = zenoh_config
         if world is None:
             if mission.sim is None:
                 from coaa_offboard.errors import ConfigError
@@ -145,7 +154,10 @@ class SimStack:
                 DEFAULT_MAVLINK_PORT if udp_port_free(DEFAULT_MAVLINK_PORT) else free_udp_port()
             )
         self.mavlink_port = mavlink_port
-        self.zenoh_endpoint = f"tcp/127.0.0.1:{free_tcp_port()}"
+        self.zenoh_endpoint: str | None = (
+            f"tcp/127.0.0.1:{free_tcp_port()}" if zenoh_config is None else None
+        )
+        """Where the sim's own session listens (None with ``zenoh_config``)."""
         self._ready_after_s = ready_after_s
         self.sensor = sensor or RangefinderParams(range_max_m=mission.planner.r_obs_m)
         self._mock_params = dict(mock_params or {})
@@ -175,8 +187,13 @@ class SimStack:
         )
         try:
             self.mock = MockAutopilot(config).start()
-            self._session = open_session(ZenohSettings(listen=(self.zenoh_endpoint,)))
-            self._publisher = ScanPublisher(self._session, self.mission.sensor.vehicle_id)
+            if self.zenoh_endpoint is not None:
+                settings = ZenohSettings(listen=(self.zenoh_endpoint,))
+            else:
+                settings = ZenohSettings(config_file=self.zenoh_config)
+            self._session = open_session(settings)
+            sensor = self.mission.sensor
+            self._publisher = ScanPublisher(self._session, sensor.vehicle_id, key=sensor.key)
             self.node = RangefinderNode(
                 self.world, MockPoseSource(self.mock), self._publisher, self.sensor,
                 seed=self._seed,

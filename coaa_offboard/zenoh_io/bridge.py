@@ -37,6 +37,13 @@ from coaa_offboard.zenoh_io.keys import check_vehicle_id, scan_key
 _log = logging.getLogger(__name__)
 
 
+def _check_key(key: str) -> str:
+    """A non-empty key expression (Zenoh itself rejects malformed ones at declaration)."""
+    if not key or key.startswith("/") or key.endswith("/"):
+        raise ValueError(f"scan key {key!r} is not a Zenoh key expression")
+    return key
+
+
 def undeclare(entity: Any) -> None:
     """Undeclare a Zenoh entity (its stub leaves ``undeclare`` unannotated)."""
     entity.undeclare()
@@ -113,6 +120,9 @@ class ScanBridge:
         At most one warning about bad payloads per interval [s].
     max_beams
         Largest beam count accepted.
+    key
+        Subscribe to this key expression instead of ``coaa/<vehicle>/sensor/scan`` (a
+        mission's custom ``sensor.zenoh_key``); used as given.
     """
 
     def __init__(
@@ -120,6 +130,7 @@ class ScanBridge:
         session: zenoh.Session,
         vehicle_id: str,
         *,
+        key: str | None = None,
         loop: asyncio.AbstractEventLoop | None = None,
         clock: Callable[[], float] = time.monotonic,
         warn_interval_s: float = 5.0,
@@ -128,7 +139,7 @@ class ScanBridge:
     ) -> None:
         check_vehicle_id(vehicle_id, allow_wildcard=True)
         self._session = session
-        self.key_expr = scan_key(vehicle_id)
+        self.key_expr = scan_key(vehicle_id) if key is None else _check_key(key)
         self._loop = loop
         self._clock = clock
         self._warn_interval_s = warn_interval_s
@@ -290,11 +301,13 @@ class ScanPublisher:
     Scans are latest-value data: congestion control DROP (a stale scan is worth less than a
     blocked sensor loop), express (no batching delay), priority DATA_HIGH.
 
-    Use ``with ScanPublisher(session, "uav1") as pub: pub.publish(scan)``.
+    Use ``with ScanPublisher(session, "uav1") as pub: pub.publish(scan)``. ``key`` publishes
+    on that key expression instead of ``coaa/<vehicle>/sensor/scan``.
     """
 
-    def __init__(self, session: zenoh.Session, vehicle_id: str) -> None:
-        self.key_expr = scan_key(check_vehicle_id(vehicle_id))
+    def __init__(self, session: zenoh.Session, vehicle_id: str, *, key: str | None = None) -> None:
+        check_vehicle_id(vehicle_id)
+        self.key_expr = scan_key(vehicle_id) if key is None else _check_key(key)
         self._publisher: zenoh.Publisher | None = session.declare_publisher(
             self.key_expr,
             encoding=zenoh.Encoding(SCAN_ENCODING),
