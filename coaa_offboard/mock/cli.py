@@ -127,7 +127,8 @@ def build_parser() -> argparse.ArgumentParser:
         "--vehicle",
         default=None,
         metavar="ID",
-        help="scan key coaa/<ID>/sensor/scan (the mission's sensor.vehicle_id, else uav0)",
+        help="vehicle id in the scan key: the mission's sensor.zenoh_key, else "
+        "coaa/<ID>/sensor/scan (default: the mission's sensor.vehicle_id, else uav0)",
     )
     world.add_argument(
         "--scan-rate", type=float, default=10.0, metavar="HZ", help="scan rate [Hz] (10)"
@@ -213,8 +214,9 @@ def _fly_in_world(
         settings = ZenohSettings(config_file=args.zenoh_config, listen=tuple(args.zenoh_listen))
         session = open_session(settings)
         node_cm = publishing_node(
-            session, world, MockPoseSource(px4), vehicle, params, seed=args.seed
-        )
+            session, world, MockPoseSource(px4), vehicle, params, seed=args.seed,
+            key=source.scan_key(args.vehicle),
+        )  # fmt: skip
     except (ConfigError, ValueError) as exc:
         print(f"coaa-mock-px4: {exc}", file=sys.stderr)
         return 2

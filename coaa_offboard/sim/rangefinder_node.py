@@ -229,6 +229,12 @@ class WorldSource:
         sensor = self.mission.sensor if self.mission is not None else _DEFAULT_SENSOR
         return sensor.vehicle_id
 
+    def scan_key(self, vehicle_id: str | None = None) -> str:
+        """The mission's ``sensor.zenoh_key`` (``{vehicle}`` filled in with ``vehicle_id`` or
+        the mission's id), else ``coaa/<vehicle_id or uav0>/sensor/scan``."""
+        sensor = self.mission.sensor if self.mission is not None else _DEFAULT_SENSOR
+        return sensor.zenoh_key.replace("{vehicle}", vehicle_id or sensor.vehicle_id)
+
     def sensor_params(self, rate_hz: float = 10.0) -> RangefinderParams:
         """The rangefinder model: range R_OBS of the mission (default planner otherwise)."""
         planner = self.mission.planner if self.mission is not None else PlannerParams()
@@ -308,12 +314,14 @@ def publishing_node(
     params: RangefinderParams | None = None,
     *,
     seed: int = 0,
+    key: str | None = None,
 ) -> Iterator[tuple[RangefinderNode, Any]]:
-    """A started :class:`RangefinderNode` publishing on ``coaa/<vehicle_id>/sensor/scan``
-    of ``session``; yields (node, publisher) and stops both on exit."""
+    """A started :class:`RangefinderNode` publishing on ``key`` (default
+    ``coaa/<vehicle_id>/sensor/scan``) of ``session``; yields (node, publisher) and stops
+    both on exit."""
     from coaa_offboard.zenoh_io.bridge import ScanPublisher
 
-    with ScanPublisher(session, vehicle_id) as pub:
+    with ScanPublisher(session, vehicle_id, key=key) as pub:
         node = RangefinderNode(world, pose, pub, params, seed=seed).start()
         try:
             yield node, pub
@@ -353,7 +361,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     world = source.world
     with (
         session,
-        publishing_node(session, world, pose, source.vehicle_id, params, seed=args.seed) as (
+        publishing_node(
+            session, world, pose, source.vehicle_id, params, seed=args.seed, key=source.scan_key()
+        ) as (
             node,
             pub,
         ),

@@ -83,6 +83,20 @@ def test_world_source_from_mission_and_spec() -> None:
         load_world_source("moon:1")
 
 
+def test_scan_key_is_the_missions(tmp_path: Path) -> None:
+    text = (MISSIONS / "factory_floor.yaml").read_text()
+    custom = tmp_path / "custom_key.yaml"
+    custom.write_text(text + "sensor: {zenoh_key: 'site7/{vehicle}/lidar', vehicle_id: d2}\n")
+    source = load_world_source(str(custom))
+    assert (source.vehicle_id, source.scan_key()) == ("d2", "site7/d2/lidar")
+    assert source.scan_key("d9") == "site7/d9/lidar"  # --vehicle
+    bare = load_world_source("palm_estate:3")
+    assert (bare.scan_key(), bare.scan_key("v7")) == (
+        "coaa/uav0/sensor/scan",
+        "coaa/v7/sensor/scan",
+    )
+
+
 def test_home_comes_from_the_world_mission_unless_given() -> None:
     source = load_world_source(str(MISSIONS / "geodetic_estate.yaml"))
     assert source.mission is not None
