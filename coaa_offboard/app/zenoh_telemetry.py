@@ -199,7 +199,7 @@ class ZenohRecorder:
     def __init__(self, sink: TelemetrySink, waypoints_ne_m: Sequence[tuple[float, float]]) -> None:
         self.sink = sink
         self._waypoints = [[float(n), float(e)] for n, e in waypoints_ne_m]
-        self._state = State.CONNECT
+        self._state: State | None = None
         self._ticks = 0
         self._steps = 0
         self._scans = 0
@@ -215,8 +215,11 @@ class ZenohRecorder:
 
     def state(self, now_s: float, state: State) -> None:
         previous, self._state = self._state, state
+        if state is previous:
+            return
         self.sink.publish_event(
-            "mode_change", {"state": state.name, "from": previous.name, "t_mono_s": now_s}
+            "mode_change",
+            {"state": state.name, "from": previous and previous.name, "t_mono_s": now_s},
         )
 
     def telemetry(self, now_s: float, tel: Telemetry) -> None:
@@ -260,7 +263,7 @@ class ZenohRecorder:
         while True:
             tel = telemetry()
             x = extras() if extras is not None else None
-            self.sink.publish_state(state_message(tel, self._state, x))
+            self.sink.publish_state(state_message(tel, self._state or State.CONNECT, x))
             if tel.mode is not last_mode:
                 if last_mode is not None:
                     self.sink.publish_event(
