@@ -17,6 +17,7 @@ from typing import Any
 import zenoh
 
 from coaa_offboard.app.sim_stack import free_tcp_port
+from coaa_offboard.zenoh_io.bridge import undeclare
 
 VEHICLE = "uav7"
 
@@ -109,7 +110,7 @@ def test_sim_flight_as_a_client_of_a_router_under_another_vehicle_id(tmp_path: P
                 proc.kill()
                 proc.wait()
         for sub in subs:
-            sub.undeclare()
+            undeclare(sub)
     assert proc.returncode == 0, err.decode()[-2000:]
     summary = json.loads((tmp_path / "log" / "summary.json").read_text())
     assert summary["vehicle"] == VEHICLE and summary["exit_reason"] == "mission_complete"

@@ -23,6 +23,7 @@ from simflight import fly_sim, open_world, until
 from coaa_offboard.app.executor import Executor, State
 from coaa_offboard.app.sim_stack import SimStack
 from coaa_offboard.mission import parse_mission_yaml
+from coaa_offboard.zenoh_io.bridge import undeclare
 from coaa_offboard.zenoh_io.codec import decode_map, decode_scan
 
 VEHICLE = "uavT"
@@ -106,15 +107,17 @@ class Watcher:
             if r.ok is not None:
                 out.append((str(r.ok.key_expr), json.loads(r.ok.payload.to_bytes())))
             else:
+                assert r.err is not None
                 out.append(("error", r.err.payload.to_bytes().decode()))
         self.replies.setdefault(topic, []).extend(out)
         return out
 
     def close(self) -> None:
         for sub in self.subs:
-            sub.undeclare()
+            undeclare(sub)
         if self.session is not None:
-            self.session.close()
+            session: Any = self.session
+            session.close()
 
 
 def _increasing(msgs: list[dict[str, Any]], field: str) -> bool:
@@ -123,7 +126,7 @@ def _increasing(msgs: list[dict[str, Any]], field: str) -> bool:
 
 
 def test_a_stock_subscriber_sees_the_whole_flight(tmp_path: Path) -> None:
-    mission = parse_mission_yaml(MISSION, "telemetry.yaml")  # type: ignore[arg-type]
+    mission = parse_mission_yaml(MISSION, "telemetry.yaml")
     assert mission.sensor.key == SCAN_KEY
     world = open_world(40.0, 20.0, discs=CUP)
     w = Watcher()

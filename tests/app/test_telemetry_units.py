@@ -42,7 +42,7 @@ MISSION = textwrap.dedent(
 
 
 def _mission() -> Mission:
-    return parse_mission_yaml(MISSION, "units.yaml")  # type: ignore[arg-type]
+    return parse_mission_yaml(MISSION, "units.yaml")
 
 
 class ListSink:
