@@ -54,7 +54,9 @@ from coaa_offboard.core.planner import (
     ReplanRequest,
     VehicleState2D,
     Waypoint,
+    inflation_for,
 )
+from coaa_offboard.core.posehistory import PoseHistory
 from coaa_offboard.core.scan import Scan
 from coaa_offboard.core.setpoints import AnchorShaper
 from coaa_offboard.errors import (
@@ -205,7 +207,13 @@ class PlannerLike(Protocol):
     @property
     def done(self) -> bool: ...
 
-    def step(self, state: VehicleState2D, scan: Scan | None, now_s: float) -> PlannerOutput: ...
+    def step(
+        self,
+        state: VehicleState2D,
+        scan: Scan | None,
+        now_s: float,
+        scan_pose: tuple[float, float, float] | None = None,
+    ) -> PlannerOutput: ...
 
     def accept_plan(self, plan: PlanResult) -> None: ...
 
@@ -434,7 +442,7 @@ def make_mission_planner(
     prior = prior_map if prior_map is not None else mission.prior_map
     if prior is not None:
         grid.load_prior(prior)
-    inflation = vehicle_radius_m + 0.5 * grid.spec.resolution_m
+    inflation = inflation_for(vehicle_radius_m, grid.spec.resolution_m)
     return CoaaPlanner(params, grid, waypoints, inline_replan=False, inflation_m=inflation)
 
 
@@ -494,6 +502,7 @@ class Executor:
         self._down_m = -config.altitude_m
         self._hold_point: tuple[float, float] | None = None
         self._shaper = AnchorShaper(config.shaping.lead_max_m)
+        self._poses = PoseHistory()
         self._holding_why = ""
         self._start_s: float | None = None
         self._end_s: float | None = None
@@ -721,13 +730,18 @@ class Executor:
         self.progress.holding = ""
 
     def _step_planner(
-        self, plans: list[PlanResult], state: VehicleState2D, scan: Scan | None, now: float
+        self,
+        plans: list[PlanResult],
+        state: VehicleState2D,
+        scan: Scan | None,
+        now: float,
+        scan_pose: tuple[float, float, float] | None = None,
     ) -> PlannerOutput:
         """Runs on the planner thread: hand in finished replans, then one step."""
         t0 = time.perf_counter()
         for plan in plans:
             self.planner.accept_plan(plan)
-        out = self.planner.step(state, scan, now)
+        out = self.planner.step(state, scan, now, scan_pose)
         self.last_step_s = time.perf_counter() - t0
         return out
 
@@ -851,15 +865,25 @@ class Executor:
             t_send = time.perf_counter()
             self._send_now(sp)
             t_sent = time.perf_counter()
+            if tel.updated_s is not None:
+                self._poses.add(
+                    tel.updated_s,
+                    tel.position_ned_m[0],
+                    tel.position_ned_m[1],
+                    math.radians(tel.yaw_deg),
+                )
             self.recorder.telemetry(now, tel)
             self._update_progress(tel)
 
             # -- start the next planner step ----------------------------------------------
             if pending is None and age < cfg.sensor_hold_s:
                 scan = None
+                scan_pose = None
                 if reading is not None and reading.seq != last_seq:
                     last_seq = reading.seq
                     scan = reading.scan
+                    # Integrate it where the vehicle was when it arrived, not where it is now.
+                    scan_pose = self._poses.at(reading.received_s)
                     self.scans_used += 1
                     integrated = ScanStamp(
                         reading.seq, reading.scan.timestamp_s, reading.received_s, True
@@ -874,7 +898,7 @@ class Executor:
                 )
                 plans, self._plans = self._plans, []
                 pending = loop.run_in_executor(
-                    self._planner_pool, self._step_planner, plans, state, scan, now
+                    self._planner_pool, self._step_planner, plans, state, scan, now, scan_pose
                 )
                 pending_since = now
             self.tick_trace.append((t_due, t_woke, t_send, t_sent, time.perf_counter()))

@@ -49,15 +49,25 @@ from coaa_offboard.core.stuck import NetVelocityDetector, StuckDetector
 Vec = NDArray[np.float64]
 
 
-_LEG_BAND = 0.35
+_LEG_BAND = 0.45
 """Half-width of the band checked clear around a straight leg, as a fraction of the A*
-inflation (0.25 let the vehicle graze a palm, 0.5 made it refuse gaps A* had found: measured)."""
+inflation: 0.405 m with the default inflation, just over the 0.4 m vehicle radius, so a leg the
+check passes never brushes a known obstacle. Measured with ``coaa-bench compare --sweep 1,2,3``
+(18/18 without collision); 0.5 made COAA* refuse a gap A* had found in the dense forest."""
 
 
 _BRAKE_MARGIN = 0.65
 """Braking stops short of obstacles by this fraction of the A* inflation (the vehicle radius
 plus a little, 0.59 m by default). Measured with ``coaa-bench compare --sweep 1,2,3``: 1.0 left
 the vehicle stuck in factory doorways, 0.5 let continuous A* graze; 0.65 gave 18/18 each."""
+
+
+def inflation_for(vehicle_radius_m: float, resolution_m: float) -> float:
+    """The A* inflation for a vehicle: its radius plus one map cell [m].
+
+    One cell, not half: obstacles are known only to the cell, and with half a cell the
+    simulated vehicle grazed door frames (measured with ``coaa-bench compare``)."""
+    return vehicle_radius_m + resolution_m
 
 
 def _unit(v: Vec) -> Vec:
@@ -417,15 +427,23 @@ class Planner:
         return True
 
     # ------------------------------------------------------------------ the tick
-    def _integrate(self, state: VehicleState2D, scan: Scan | None) -> None:
-        if scan is not None:
-            self.grid.integrate_scan(
-                scan,
+    def _integrate(
+        self,
+        state: VehicleState2D,
+        scan: Scan | None,
+        scan_pose: tuple[float, float, float] | None,
+    ) -> None:
+        if scan is None:
+            return
+        if scan_pose is None:
+            scan_pose = (
                 float(state.position_ne_m[0]),
                 float(state.position_ne_m[1]),
                 state.yaw_rad,
-                self.params.r_obs_m,
             )
+        self.grid.integrate_scan(
+            scan, scan_pose[0], scan_pose[1], scan_pose[2], self.params.r_obs_m
+        )
 
     def _arrival_limit(self, position: Vec, target: Vec, stops_there: bool) -> float:
         if not stops_there or self.params.arrival_speed_gain_per_s <= 0.0:
@@ -479,7 +497,27 @@ class Planner:
             return target
         return self.current_waypoint.ne
 
-    def step(self, state: VehicleState2D, scan: Scan | None, now_s: float) -> PlannerOutput:
+    def step(
+        self,
+        state: VehicleState2D,
+        scan: Scan | None,
+        now_s: float,
+        scan_pose: tuple[float, float, float] | None = None,
+    ) -> PlannerOutput:
+        """One control tick.
+
+        Parameters
+        ----------
+        state
+            The vehicle now.
+        scan
+            A new scan, or None.
+        now_s
+            Time now [s].
+        scan_pose
+            (north_m, east_m, yaw_rad) the scan was taken from, if not ``state``'s pose
+            (a live scan is older than the tick that uses it: core.posehistory).
+        """
         raise NotImplementedError
 
 
@@ -522,7 +560,13 @@ class CoaaPlanner(Planner):
         self._best_dist_m = float("inf")
         self._best_at_s = now_s
 
-    def step(self, state: VehicleState2D, scan: Scan | None, now_s: float) -> PlannerOutput:
+    def step(
+        self,
+        state: VehicleState2D,
+        scan: Scan | None,
+        now_s: float,
+        scan_pose: tuple[float, float, float] | None = None,
+    ) -> PlannerOutput:
         events_from = len(self.counters.events)
         position = np.asarray(state.position_ne_m, dtype=np.float64)
         if not self._initialised:
@@ -530,7 +574,7 @@ class CoaaPlanner(Planner):
             self._best_at_s = now_s
             self._initialised = True
         map_version = self.grid.version
-        self._integrate(state, scan)
+        self._integrate(state, scan, scan_pose)
         map_changed = self.grid.version != map_version
         improved = self.params.trigger is Trigger.IMPROVED
         was_stuck = self.net.stuck if improved else self.stuck.stuck
@@ -630,13 +674,19 @@ class ContinuousAStarPlanner(Planner):
     """The paper's baseline: A* on the known map at a fixed rate, path followed directly with
     the same sigmoid speed limit (Eq. 10) and filter (Eq. 12)."""
 
-    def step(self, state: VehicleState2D, scan: Scan | None, now_s: float) -> PlannerOutput:
+    def step(
+        self,
+        state: VehicleState2D,
+        scan: Scan | None,
+        now_s: float,
+        scan_pose: tuple[float, float, float] | None = None,
+    ) -> PlannerOutput:
         events_from = len(self.counters.events)
         position = np.asarray(state.position_ne_m, dtype=np.float64)
         if not self._initialised:
             self.filter.reset(np.asarray(state.velocity_ne_m_s, dtype=np.float64))
             self._initialised = True
-        self._integrate(state, scan)
+        self._integrate(state, scan, scan_pose)
         self.stuck.update(float(np.hypot(*state.velocity_ne_m_s)))
         self._advance_mission(position, now_s)
         if self.mode in (PlannerMode.DONE, PlannerMode.HOLD):

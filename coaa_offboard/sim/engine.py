@@ -35,6 +35,7 @@ from coaa_offboard.core.planner import (
     PlannerMode,
     VehicleState2D,
     Waypoint,
+    inflation_for,
 )
 from coaa_offboard.core.setpoints import AnchorShaper
 from coaa_offboard.sim.rangefinder import RangefinderParams, simulate_scan
@@ -156,7 +157,7 @@ def make_planner(
     vehicle_radius_m: float,
 ) -> Planner:
     """The planner of an algorithm, with A* inflation from the vehicle radius."""
-    inflation = vehicle_radius_m + grid.spec.resolution_m
+    inflation = inflation_for(vehicle_radius_m, grid.spec.resolution_m)
     cls = CoaaPlanner if algorithm is Algorithm.COAA else ContinuousAStarPlanner
     return cls(params, grid, waypoints, inflation_m=inflation, inline_replan=False)
 

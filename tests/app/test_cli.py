@@ -12,7 +12,7 @@ import time
 from pathlib import Path
 
 import pytest
-from conftest import mission_yaml
+from app_missions import mission_yaml
 
 from coaa_offboard.app.cli import main
 

@@ -8,7 +8,7 @@ from typing import Any
 
 import numpy as np
 import pytest
-from conftest import make_mission
+from app_missions import make_mission
 
 from coaa_offboard.app.autopilot import Mode
 from coaa_offboard.app.executor import (
@@ -184,10 +184,12 @@ class _HangingPlanner:
     def done(self) -> bool:
         return bool(self._inner.done)
 
-    def step(self, state: VehicleState2D, scan: Any, now_s: float) -> PlannerOutput:
+    def step(
+        self, state: VehicleState2D, scan: Any, now_s: float, scan_pose: Any = None
+    ) -> PlannerOutput:
         if self.hang.is_set():
             self.release.wait(10.0)
-        out: PlannerOutput = self._inner.step(state, scan, now_s)
+        out: PlannerOutput = self._inner.step(state, scan, now_s, scan_pose)
         return out
 
 

@@ -12,7 +12,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from conftest import make_mission
+from app_missions import make_mission
 from simflight import fly_sim, open_world, until
 
 from coaa_offboard.app.executor import Executor, State, make_mission_planner
@@ -138,10 +138,10 @@ class _HangingPlanner:
     def done(self) -> bool:
         return bool(self._inner.done)
 
-    def step(self, state: Any, scan: Any, now_s: float) -> PlannerOutput:
+    def step(self, state: Any, scan: Any, now_s: float, scan_pose: Any = None) -> PlannerOutput:
         if self.hang.is_set():
             self.release.wait(30.0)
-        out: PlannerOutput = self._inner.step(state, scan, now_s)
+        out: PlannerOutput = self._inner.step(state, scan, now_s, scan_pose)
         return out
 
 
