@@ -427,6 +427,30 @@ class Planner:
         return True
 
     # ------------------------------------------------------------------ the tick
+    def _observe(self, position: Vec) -> ClosestObstacles:
+        """The two closest obstacles, kept for the braking envelope of this tick."""
+        obstacles = closest_obstacles(
+            self.grid.occupied,
+            self.grid.spec,
+            position,
+            self.params.r_obs_m,
+            self.params.obstacle_mode,
+        )
+        self._position, self._obstacles = position, obstacles
+        return obstacles
+
+    def _straight_velocity(
+        self, position: Vec, target: Vec, stops: bool, obstacles: ClosestObstacles
+    ) -> Vec:
+        """Straight at ``target`` with the sigmoid speed limit (Eq. 10) and the arrival cap."""
+        p = self.params
+        v_a = min(
+            sigmoid_speed(obstacles.d1_m, p.v_max_m_s, p.d_prox_m, p.sigmoid_k_per_m),
+            self._arrival_limit(position, target, stops),
+        )
+        self._d1_m, self._v_a = obstacles.d1_m, v_a
+        return _unit(target - position) * v_a
+
     def _integrate(
         self,
         state: VehicleState2D,
@@ -634,14 +658,7 @@ class CoaaPlanner(Planner):
             target = self.current_waypoint.ne
             stops = self._must_stop_at(self.mission_index)
 
-        obstacles = closest_obstacles(
-            self.grid.occupied,
-            self.grid.spec,
-            position,
-            self.params.r_obs_m,
-            self.params.obstacle_mode,
-        )
-        self._position, self._obstacles = position, obstacles
+        obstacles = self._observe(position)
         p = self.params
         if (
             improved
@@ -650,12 +667,8 @@ class CoaaPlanner(Planner):
         ):
             # Trust the A* path while the map shows its leg clear: fly it straight with the
             # sigmoid speed limit, as continuous A* does (docs/algorithm.md).
-            v_a = min(
-                sigmoid_speed(obstacles.d1_m, p.v_max_m_s, p.d_prox_m, p.sigmoid_k_per_m),
-                self._arrival_limit(position, target, stops),
-            )
-            self._d1_m, self._v_a = obstacles.d1_m, v_a
-            return self._output(_unit(target - position) * v_a, False, events_from, replan)
+            velocity = self._straight_velocity(position, target, stops, obstacles)
+            return self._output(velocity, False, events_from, replan)
         cmd = avoidance_command(
             position,
             target,
@@ -701,22 +714,6 @@ class ContinuousAStarPlanner(Planner):
             target = self.current_waypoint.ne
         on_last = self.path_index >= self.path.shape[0] - 1
         stops = on_last and self._must_stop_at(self.mission_index)
-        obstacles = closest_obstacles(
-            self.grid.occupied,
-            self.grid.spec,
-            position,
-            self.params.r_obs_m,
-            self.params.obstacle_mode,
-        )
-        self._position, self._obstacles = position, obstacles
-        p = self.params
-        v_a = min(
-            sigmoid_speed(obstacles.d1_m, p.v_max_m_s, p.d_prox_m, p.sigmoid_k_per_m),
-            self._arrival_limit(position, target, stops),
-        )
-        d = target - position
-        norm = float(np.hypot(*d))
-        heading = d / norm if norm > 1e-9 else np.zeros(2)
-        self._d1_m = obstacles.d1_m
-        self._v_a = v_a
-        return self._output(heading * v_a, False, events_from, replan)
+        obstacles = self._observe(position)
+        velocity = self._straight_velocity(position, target, stops, obstacles)
+        return self._output(velocity, False, events_from, replan)
