@@ -14,13 +14,12 @@ Holds are plain position setpoints (a zero velocity setpoint drifts, PX4_FACTS.m
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import NDArray
 
-from coaa_offboard.core.setpoints import PX4_MPC_XY_P
+from coaa_offboard.core.setpoints import PX4_MPC_XY_P, stale_rest_distance_m
 
 Vec = NDArray[np.float64]
 
@@ -84,5 +83,7 @@ def stale_rest_point_m(setpoint: OffboardSetpoint, gain_per_s: float = PX4_MPC_X
     (the fixed point of ``v_sp = v_ff + K_p (p_sp - p)``), for docs and tests."""
     if setpoint.velocity_ned_m_s is None:
         return 0.0
-    vn, ve, _ = setpoint.velocity_ned_m_s
-    return math.hypot(vn, ve) / gain_per_s
+    anchor = np.array(setpoint.position_ned_m[:2])
+    return stale_rest_distance_m(
+        anchor, np.array(setpoint.velocity_ned_m_s[:2]), anchor, gain_per_s
+    )

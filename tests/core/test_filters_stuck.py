@@ -73,3 +73,22 @@ def test_bad_params_are_rejected() -> None:
         PlannerParams(d_prox_m=12.0)
     with pytest.raises(ValueError):
         StuckDetector(0, 0.5)
+
+
+def test_net_velocity_window_sees_a_limit_cycle_that_mean_speed_misses() -> None:
+    """Swinging back and forth at 3 m/s: |V| stays high (Eq. 16 says moving), the mean
+    velocity vector is zero (the improved trigger says stuck)."""
+    from coaa_offboard.core.stuck import NetVelocityDetector
+
+    speed = StuckDetector(40, 0.5)
+    net = NetVelocityDetector(40, 0.5)
+    for k in range(80):
+        v = np.array([3.0 if (k // 10) % 2 == 0 else -3.0, 0.0])
+        speed.update(float(np.hypot(*v)))
+        net.update(v)
+    assert not speed.stuck and net.stuck
+    assert net.net_speed_m_s == pytest.approx(0.0)
+    net.reset()
+    for _ in range(40):
+        net.update(np.array([1.0, 1.0]))
+    assert not net.stuck and net.net_speed_m_s == pytest.approx(np.sqrt(2.0))
