@@ -169,6 +169,47 @@ def sigmoid_speed(d1_m: float, v_max_m_s: float, d_prox_m: float, k_per_m: float
     return float(v_max_m_s / (1.0 + np.exp(x)))
 
 
+def ahead_distance(obstacles: ClosestObstacles, position_ne_m: Vec, heading_ne: Vec) -> float:
+    """How far ahead of ``heading_ne`` the known obstacles are, for the speed limit [m].
+
+    Each obstacle at distance ``d`` and angle ``a`` off the heading counts as ``d / cos(a)``
+    (the distance along the heading to the line through it square to the heading); those
+    abeam or behind do not count. Straight ahead this is ``d``; a wall parallel to the heading
+    at offset ``w`` counts as ``2 w`` at the closest. inf if none is ahead or the heading is
+    zero.
+    """
+    h = _unit(heading_ne)
+    if obstacles.count == 0 or not np.any(h):
+        return float("inf")
+    diff = obstacles.points_ne_m - position_ne_m
+    norm = np.maximum(np.hypot(diff[:, 0], diff[:, 1]), _EPS)
+    cos = (diff @ h) / norm
+    ahead = cos > 1e-3
+    if not np.any(ahead):
+        return float("inf")
+    return float(np.min(obstacles.distances_m[ahead] / cos[ahead]))
+
+
+def balanced_away(obstacles: ClosestObstacles, position_ne_m: Vec, d_prox_m: float) -> Vec:
+    """Push-back direction of ``PushBack.BALANCED``, scaled to at most 1.
+
+    The weighted mean of the unit vectors away from every obstacle inside ``d_prox_m``,
+    weights ``d_prox / d - 1``: a single wall gives the unit vector away from it, the two walls
+    of a passage cancel at its middle. Zero if none is inside D_prox.
+    """
+    inside = obstacles.distances_m < d_prox_m
+    if not np.any(inside):
+        return np.zeros(2)
+    diff = position_ne_m - obstacles.points_ne_m[inside]
+    away = diff / np.maximum(np.hypot(diff[:, 0], diff[:, 1]), _EPS)[:, None]
+    w = d_prox_m / np.maximum(obstacles.distances_m[inside], _EPS) - 1.0
+    total = float(np.sum(w))
+    if total <= _EPS:
+        return np.zeros(2)
+    mean: Vec = (w @ away) / total
+    return mean
+
+
 def avoidance_command(
     position_ne_m: Vec,
     target_ne_m: Vec,
@@ -177,6 +218,8 @@ def avoidance_command(
     d_prox_m: float,
     k_per_m: float,
     arrival_speed_limit_m_s: float = float("inf"),
+    speed_obstacles: ClosestObstacles | None = None,
+    push_obstacles: ClosestObstacles | None = None,
 ) -> AvoidanceCommand:
     """The vector field of Eqs. 2-11 for one tick.
 
@@ -190,6 +233,12 @@ def avoidance_command(
         V_max, D_prox and the sigmoid steepness k.
     arrival_speed_limit_m_s
         Extra cap on V_a so that the vehicle can stop at a waypoint it must reach [m/s].
+    speed_obstacles
+        If given, Eq. 10 reads :func:`ahead_distance` of these obstacles along the heading
+        instead of D_1 (``SpeedLimit.AHEAD``).
+    push_obstacles
+        If given, the push-back of Eq. 9 points along :func:`balanced_away` of these
+        obstacles instead of away from the closest one (``PushBack.BALANCED``).
     """
     u_t2p = _unit(target_ne_m - position_ne_m)
     if obstacles.count == 0:
@@ -209,8 +258,13 @@ def avoidance_command(
             u_c = u1
         push = d_prox_m / max(d1, _EPS) if d1 < d_prox_m else 0.0  # Eq. 8
         away = -_unit(p1 - position_ne_m)  # u_-H2T: away from the closest obstacle
+        if push_obstacles is not None:
+            away = balanced_away(push_obstacles, position_ne_m, d_prox_m)
         heading = _unit(push * away + u_c)  # Eq. 9
-        v_a = sigmoid_speed(d1, v_max_m_s, d_prox_m, k_per_m)  # Eq. 10
+        d_speed = d1
+        if speed_obstacles is not None:
+            d_speed = ahead_distance(speed_obstacles, position_ne_m, heading)
+        v_a = sigmoid_speed(d_speed, v_max_m_s, d_prox_m, k_per_m)  # Eq. 10
     v_a = min(v_a, arrival_speed_limit_m_s)
     return AvoidanceCommand(
         velocity_ne_m_s=heading * v_a,  # Eq. 11
@@ -261,6 +315,8 @@ def limit_approach(
     accel_m_s2: float,
     latency_s: float,
     iterations: int = 4,
+    measured_ne_m_s: Vec | None = None,
+    overdrive: float = 0.0,
 ) -> Vec:
     """Cap the part of a command that closes on each obstacle at the braking speed for the
     distance left beyond ``margin_m``; the tangential part is kept.
@@ -270,6 +326,14 @@ def limit_approach(
     without this the vector field turns away too late (measured in the simulator: the vehicle
     slid into a door frame at 4 m/s, and into room corners). Each pass removes the largest
     excess; a few passes satisfy every obstacle of a wall or a corner.
+
+    The vehicle follows a command with a lag (PX4's velocity loop accelerates at
+    ``MPC_XY_VEL_P_ACC`` times the velocity error, ~0.8 s to settle), so a command that only
+    follows the braking curve leaves the vehicle itself above it, by more than 1 m/s
+    (measured: into a wall at 1.4 m/s). With ``measured_ne_m_s``, the vehicle's own velocity,
+    each obstacle's cap is lowered by ``overdrive`` times the amount the vehicle's approach
+    speed exceeds the curve, down to a reverse of at most that approach speed: the velocity
+    loop then brakes as hard as the excess needs.
     """
     v = np.array(velocity_ne_m_s, dtype=np.float64)
     if obstacles.count == 0:
@@ -279,6 +343,10 @@ def limit_approach(
     dist = np.maximum(obstacles.distances_m - margin_m, 0.0)
     a, t = accel_m_s2, latency_s
     allowed = a * (np.sqrt(t * t + 2.0 * dist / a) - t)
+    if measured_ne_m_s is not None and overdrive > 0.0:
+        approach = u @ np.asarray(measured_ne_m_s, dtype=np.float64)
+        over = np.maximum(approach - allowed, 0.0)
+        allowed = np.maximum(allowed - overdrive * over, -np.maximum(approach, 0.0))
     for _ in range(iterations):
         excess = u @ v - allowed
         k = int(np.argmax(excess))

@@ -17,6 +17,31 @@ class ObstacleMode(enum.Enum):
     """The closest cell of each of the two closest distinct obstacles (connected components)."""
 
 
+class SpeedLimit(enum.Enum):
+    """Which obstacle distance the speed sigmoid (Eq. 10) reads."""
+
+    CLOSEST = "closest"
+    """The paper's: D_1, the closest obstacle in any direction. A corridor 5 m wide caps the
+    speed at 1.9 m/s even when it is clear for 50 m ahead."""
+    AHEAD = "ahead"
+    """The distance an obstacle is ahead of the commanded heading, ``d / cos(angle)`` over
+    every known obstacle within braking range (``avoidance.ahead_distance``): a wall alongside
+    slows the vehicle much less than one across its way. Lateral safety is kept by the
+    push-back (Eq. 8) and the braking envelope, which caps any approach at any angle."""
+
+
+class PushBack(enum.Enum):
+    """Which obstacles push the vehicle back inside D_prox (Eqs. 8-9)."""
+
+    CLOSEST = "closest"
+    """The paper's: away from the closest obstacle alone, with lambda = D_prox / D_1. In a
+    passage narrower than 2 D_prox the closest obstacle swaps sides and the vehicle zigzags."""
+    BALANCED = "balanced"
+    """The same lambda, along the weighted mean of the away directions of every known
+    obstacle cell inside D_prox (weights D_prox/d - 1): the walls of a passage cancel at its
+    middle and the push grows continuously off it (``avoidance.balanced_away``)."""
+
+
 class Trigger(enum.Enum):
     """When COAA* runs A* (the paper's future work, preface point 12)."""
 
@@ -62,10 +87,17 @@ class PlannerParams:
     arrival_speed_gain_per_s
         Speed towards a waypoint that must be reached is at most this times the distance to it,
         so the vehicle arrives instead of overshooting [1/s]; 0 disables it.
+    pass_speed_m_s
+        Speed towards a waypoint flown through is at most this plus the arrival gain times
+        the distance to it [m/s].
     obstacle_mode
         Reading of "the two closest obstacles" (see ObstacleMode).
     trigger
         When A* is run (see Trigger).
+    speed_limit
+        Which obstacle distance Eq. 10 reads (see SpeedLimit).
+    push_back
+        Which obstacles push back inside D_prox (see PushBack).
     replan_cooldown_s
         Minimum time between two stuck-triggered A* runs [s].
     continuous_rate_hz
@@ -75,6 +107,10 @@ class PlannerParams:
         closes on one of the two closest obstacles is capped so it could still stop short of
         it (``avoidance.limit_approach``; 0 disables) [m/s^2, s]. PX4's HOLD brakes at about
         2.7 m/s^2, and its velocity loop reacts in about 0.5 s (PX4_FACTS.md).
+    brake_overdrive
+        How much harder than the braking curve the command brakes while the vehicle's own
+        approach speed is above the curve: the cap is lowered by this times the excess
+        (``avoidance.limit_approach``; 0 trusts the vehicle to follow the command) [-].
     """
 
     r_obs_m: float = 10.0
@@ -91,12 +127,16 @@ class PlannerParams:
     sam_tolerance_m: float = 0.5
     acceptance_radius_m: float = 1.0
     arrival_speed_gain_per_s: float = 0.8
+    pass_speed_m_s: float = 2.0
     obstacle_mode: ObstacleMode = ObstacleMode.CELLS
     trigger: Trigger = Trigger.IMPROVED
+    speed_limit: SpeedLimit = SpeedLimit.AHEAD
+    push_back: PushBack = PushBack.BALANCED
     replan_cooldown_s: float = 2.0
     continuous_rate_hz: float = 2.0
     brake_accel_m_s2: float = 2.5
     brake_latency_s: float = 0.5
+    brake_overdrive: float = 1.0
 
     def __post_init__(self) -> None:
         positive = {
@@ -119,9 +159,11 @@ class PlannerParams:
             "stuck_speed_m_s": self.stuck_speed_m_s,
             "danger_weight": self.danger_weight,
             "arrival_speed_gain_per_s": self.arrival_speed_gain_per_s,
+            "pass_speed_m_s": self.pass_speed_m_s,
             "replan_cooldown_s": self.replan_cooldown_s,
             "brake_accel_m_s2": self.brake_accel_m_s2,
             "brake_latency_s": self.brake_latency_s,
+            "brake_overdrive": self.brake_overdrive,
         }
         for name, value in non_negative.items():
             if not (np.isfinite(value) and value >= 0.0):

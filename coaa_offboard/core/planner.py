@@ -32,6 +32,7 @@ from numpy.typing import NDArray
 from coaa_offboard.core.astar import AStarResult, PathStatus, astar, clearance_layers
 from coaa_offboard.core.avoidance import (
     ClosestObstacles,
+    ahead_distance,
     avoidance_command,
     closest_obstacles,
     limit_approach,
@@ -41,7 +42,7 @@ from coaa_offboard.core.avoidance import (
 from coaa_offboard.core.filters import VelocityFilter, make_filter
 from coaa_offboard.core.grid import OccupancyGrid
 from coaa_offboard.core.gridspec import GridSpec
-from coaa_offboard.core.params import PlannerParams, Trigger
+from coaa_offboard.core.params import PlannerParams, PushBack, SpeedLimit, Trigger
 from coaa_offboard.core.scan import Scan
 from coaa_offboard.core.simplify import segment_is_free, split_and_merge
 from coaa_offboard.core.stuck import NetVelocityDetector, StuckDetector
@@ -56,7 +57,7 @@ check passes never brushes a known obstacle. Measured with ``coaa-bench compare 
 (18/18 without collision); 0.5 made COAA* refuse a gap A* had found in the dense forest."""
 
 
-_BRAKE_MARGIN = 0.65
+_BRAKE_MARGIN = 0.8
 """Braking stops short of obstacles by this fraction of the A* inflation (the vehicle radius
 plus a little, 0.59 m by default). Measured with ``coaa-bench compare --sweep 1,2,3``: 1.0 left
 the vehicle stuck in factory doorways, 0.5 let continuous A* graze; 0.65 gave 18/18 each."""
@@ -274,10 +275,14 @@ class Planner:
         self._d1_m = float("inf")
         self._v_a = params.v_max_m_s
         self._position = np.zeros(2)
+        self._velocity = np.zeros(2)
         self._obstacles = ClosestObstacles(np.zeros((0, 2)), np.zeros(0))
         # Obstacles beyond this cannot need braking yet at V_max.
         v, a, t = params.v_max_m_s, max(params.brake_accel_m_s2, 1e-3), params.brake_latency_s
         self._brake_range_m = inflation_m + v * t + v * v / (2.0 * a)
+        if params.brake_accel_m_s2 <= 0.0:
+            self._brake_range_m = params.r_obs_m
+        self._near = ClosestObstacles(np.zeros((0, 2)), np.zeros(0))
         self._initialised = False
 
     # ------------------------------------------------------------------ mission
@@ -437,15 +442,26 @@ class Planner:
             self.params.obstacle_mode,
         )
         self._position, self._obstacles = position, obstacles
+        # Every known obstacle cell that braking or the speed limit can care about.
+        self._near = occupied_within(
+            self.grid.occupied, self.grid.spec, position, self._brake_range_m
+        )
         return obstacles
+
+    def _speed_obstacles(self) -> ClosestObstacles | None:
+        """The obstacles Eq. 10 reads ahead of the heading, None for the paper's D_1."""
+        return self._near if self.params.speed_limit is SpeedLimit.AHEAD else None
 
     def _straight_velocity(
         self, position: Vec, target: Vec, stops: bool, obstacles: ClosestObstacles
     ) -> Vec:
         """Straight at ``target`` with the sigmoid speed limit (Eq. 10) and the arrival cap."""
         p = self.params
+        d_speed = obstacles.d1_m
+        if p.speed_limit is SpeedLimit.AHEAD:
+            d_speed = ahead_distance(self._near, position, target - position)
         v_a = min(
-            sigmoid_speed(obstacles.d1_m, p.v_max_m_s, p.d_prox_m, p.sigmoid_k_per_m),
+            sigmoid_speed(d_speed, p.v_max_m_s, p.d_prox_m, p.sigmoid_k_per_m),
             self._arrival_limit(position, target, stops),
         )
         self._d1_m, self._v_a = obstacles.d1_m, v_a
@@ -470,9 +486,16 @@ class Planner:
         )
 
     def _arrival_limit(self, position: Vec, target: Vec, stops_there: bool) -> float:
-        if not stops_there or self.params.arrival_speed_gain_per_s <= 0.0:
+        """Speed cap near a waypoint: to zero at one the vehicle must stop at, to
+        ``pass_speed_m_s`` at one it flies through (faster, the lagging vehicle can orbit a
+        pass-through waypoint outside its acceptance radius, as measured in the estate)."""
+        gain = self.params.arrival_speed_gain_per_s
+        if gain <= 0.0:
             return float("inf")
-        return self.params.arrival_speed_gain_per_s * float(np.hypot(*(target - position)))
+        if stops_there:
+            return gain * float(np.hypot(*(target - position)))
+        wp = self.current_waypoint.ne
+        return self.params.pass_speed_m_s + gain * float(np.hypot(*(wp - position)))
 
     def _output(
         self, target_velocity: Vec, hold: bool, events_from: int, replan: ReplanRequest | None
@@ -485,16 +508,15 @@ class Planner:
             command = self.filter.step(target_velocity, dt)
             if self.params.brake_accel_m_s2 > 0.0 and self._obstacles.count:
                 # After the filter: braking must not wait for the smoothing (Eq. 12).
-                near = occupied_within(
-                    self.grid.occupied, self.grid.spec, self._position, self._brake_range_m
-                )
                 capped = limit_approach(
                     command,
                     self._position,
-                    near,
+                    self._near,
                     _BRAKE_MARGIN * self.inflation_m,
                     self.params.brake_accel_m_s2,
                     self.params.brake_latency_s,
+                    measured_ne_m_s=self._velocity,
+                    overdrive=self.params.brake_overdrive,
                 )
                 if not np.array_equal(capped, command):
                     command = capped
@@ -593,6 +615,7 @@ class CoaaPlanner(Planner):
     ) -> PlannerOutput:
         events_from = len(self.counters.events)
         position = np.asarray(state.position_ne_m, dtype=np.float64)
+        self._velocity = np.asarray(state.velocity_ne_m_s, dtype=np.float64)
         if not self._initialised:
             self.filter.reset(np.asarray(state.velocity_ne_m_s, dtype=np.float64))
             self._best_at_s = now_s
@@ -637,6 +660,13 @@ class CoaaPlanner(Planner):
                 and self._path_blocked(position)
             ):
                 reason = "path blocked"
+            elif (
+                self.mode is PlannerMode.AVOID
+                and map_changed
+                and quick
+                and not self._leg_is_clear(position, self.current_waypoint.ne)
+            ):
+                reason = "leg blocked"
             elif now_s - self._best_at_s >= self.progress_window_s and cooled:
                 reason = "no progress"
                 self._best_at_s = now_s
@@ -677,6 +707,8 @@ class CoaaPlanner(Planner):
             p.d_prox_m,
             p.sigmoid_k_per_m,
             self._arrival_limit(position, target, stops),
+            speed_obstacles=self._speed_obstacles(),
+            push_obstacles=self._near if p.push_back is PushBack.BALANCED else None,
         )
         self._d1_m = cmd.d1_m
         self._v_a = cmd.speed_limit_m_s
@@ -696,6 +728,7 @@ class ContinuousAStarPlanner(Planner):
     ) -> PlannerOutput:
         events_from = len(self.counters.events)
         position = np.asarray(state.position_ne_m, dtype=np.float64)
+        self._velocity = np.asarray(state.velocity_ne_m_s, dtype=np.float64)
         if not self._initialised:
             self.filter.reset(np.asarray(state.velocity_ne_m_s, dtype=np.float64))
             self._initialised = True

@@ -151,3 +151,44 @@ def test_limit_approach_caps_only_the_closing_part() -> None:
     assert np.array_equal(away, [-5.0, 0.0])  # moving away is never limited
     inside = limit_approach(np.array([1.0, 0.0]), np.zeros(2), _obs((0.8, 0.0)), 1.0, 2.5, 0.5)
     assert inside[0] <= 0.0 + 1e-12  # inside the margin: no closing at all
+
+
+def test_limit_approach_overdrives_when_the_vehicle_is_faster_than_the_curve() -> None:
+    from coaa_offboard.core.avoidance import braking_speed, limit_approach
+
+    obs = _obs((5.0, 0.0))
+    allowed = braking_speed(4.0, 2.5, 0.5)
+    # The vehicle already follows the curve: the command is the curve.
+    on = limit_approach(
+        np.array([5.0, 0.0]), np.zeros(2), obs, 1.0, 2.5, 0.5,
+        measured_ne_m_s=np.array([allowed, 0.0]), overdrive=1.0,
+    )  # fmt: skip
+    assert np.isclose(on[0], allowed)
+    # 1 m/s above the curve: the command goes 1 m/s below it, the tangential part is kept.
+    over = limit_approach(
+        np.array([5.0, 1.5]), np.zeros(2), obs, 1.0, 2.5, 0.5,
+        measured_ne_m_s=np.array([allowed + 1.0, 0.0]), overdrive=1.0,
+    )  # fmt: skip
+    assert np.isclose(over[0], allowed - 1.0)
+    assert over[1] == 1.5
+    # Far above it, the command reverses, but never faster than the vehicle approaches.
+    far = limit_approach(
+        np.array([5.0, 0.0]), np.zeros(2), _obs((1.2, 0.0)), 1.0, 2.5, 0.5,
+        measured_ne_m_s=np.array([4.0, 0.0]), overdrive=3.0,
+    )  # fmt: skip
+    assert np.isclose(far[0], -4.0)
+
+
+def test_ahead_distance_reads_obstacles_across_the_way_not_alongside() -> None:
+    from coaa_offboard.core.avoidance import ahead_distance
+
+    here = np.zeros(2)
+    ahead = _obs((4.0, 0.0))
+    assert np.isclose(ahead_distance(ahead, here, np.array([1.0, 0.0])), 4.0)
+    # A wall alongside at 2.5 m: the point abeam does not count, one 2.5 m on counts 5 m.
+    wall = _obs(*[(float(s), 2.5) for s in np.arange(-5.0, 10.5, 0.5)])
+    assert np.isclose(ahead_distance(wall, here, np.array([1.0, 0.0])), 5.0)
+    assert ahead_distance(ahead, here, np.array([-1.0, 0.0])) == float("inf")  # behind
+    assert ahead_distance(ahead, here, np.zeros(2)) == float("inf")
+    # The paper's D_1 would give V_max/2 at 2.5 m abeam; ahead it gives 4.4 m/s.
+    assert sigmoid_speed(5.0, V_MAX, D_PROX, 1.0) > 4.4

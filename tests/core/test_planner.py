@@ -168,3 +168,59 @@ def test_step_is_deterministic() -> None:
         traj, _ = _fly(planner, world, max_s=40.0)
         runs.append(traj)
     assert np.array_equal(runs[0], runs[1])
+
+
+def _time_to_first_waypoint(pass_speed_m_s: float) -> float:
+    """The PX4 vehicle model passing 1.6 m beside a waypoint at 2.8 m/s (as measured in the
+    estate, seed 1), flown with anchored setpoints as coaa-fly sends them."""
+    from coaa_offboard.core.setpoints import AnchorShaper
+    from coaa_offboard.sim.vehicle import Setpoint, VehicleModel
+
+    planner = CoaaPlanner(
+        PlannerParams(pass_speed_m_s=pass_speed_m_s),
+        _grid(),
+        [Waypoint(0.0, 0.0), Waypoint(0.0, 15.0)],
+    )
+    model = VehicleModel(
+        initial_position_ned_m=(1.6, 0.0, -5.0),
+        initial_velocity_ned_m_s=(0.0, 2.8, 0.0),
+        armed=True,
+    )
+    shaper, t, state = AnchorShaper(1.0), 0.0, model.state
+    while t < 20.0 and planner.mission_index == 0:
+        pos = state.position_ned_m[:2].copy()
+        out = planner.step(VehicleState2D(pos, state.velocity_ned_m_s[:2].copy()), None, t)
+        anchor = shaper.update(pos, out.velocity_ne_m_s, out.hold_position, 0.05)
+        v = out.velocity_ne_m_s
+        ff = (float(v[0]), float(v[1]), 0.0)
+        state = model.step(
+            Setpoint.position(anchor[0], anchor[1], -5.0, feedforward_ned_m_s=ff), 0.05
+        )
+        t += 0.05
+    return t
+
+
+def test_pass_through_waypoint_is_reached_not_orbited() -> None:
+    """Without the pass-speed cap the lagging vehicle orbits the waypoint outside its 1 m
+    acceptance radius for as long as it is let; with it, it arrives in a few seconds."""
+    assert _time_to_first_waypoint(2.0) < 5.0
+    assert _time_to_first_waypoint(100.0) >= 20.0  # the defect the cap fixes
+
+
+def test_speed_limit_ahead_is_faster_than_the_papers_in_a_corridor() -> None:
+    """A straight corridor 5 m wide: Eq. 10 on D_1 caps the speed near V_max/2 all along;
+    on the distance ahead the vehicle flies it near V_max, and no closer to the walls."""
+    from coaa_offboard.core.params import SpeedLimit
+
+    ii, jj = np.meshgrid(np.arange(SPEC.n_rows), np.arange(SPEC.n_cols), indexing="ij")
+    n, e = SPEC.cell_to_world(ii, jj)
+    walls = (np.abs(np.abs(e) - 2.75) < 0.25) & (n > -5.0) & (n < 40.0)
+    world = _world(walls, (35.0, 0.0))
+    times = {}
+    for mode in (SpeedLimit.CLOSEST, SpeedLimit.AHEAD):
+        planner = CoaaPlanner(PlannerParams(speed_limit=mode), _grid(), [Waypoint(35.0, 0.0)])
+        traj, min_clear = _fly(planner, world)
+        assert planner.done
+        assert min_clear > 2.0
+        times[mode] = traj.shape[0] * planner.params.dt_s
+    assert times[SpeedLimit.AHEAD] < 0.7 * times[SpeedLimit.CLOSEST]
