@@ -220,6 +220,7 @@ def avoidance_command(
     arrival_speed_limit_m_s: float = float("inf"),
     speed_obstacles: ClosestObstacles | None = None,
     push_obstacles: ClosestObstacles | None = None,
+    push_prox_m: float | None = None,
 ) -> AvoidanceCommand:
     """The vector field of Eqs. 2-11 for one tick.
 
@@ -239,6 +240,8 @@ def avoidance_command(
     push_obstacles
         If given, the push-back of Eq. 9 points along :func:`balanced_away` of these
         obstacles instead of away from the closest one (``PushBack.BALANCED``).
+    push_prox_m
+        If given, the distance inside which the push-back acts (Eq. 8), instead of D_prox.
     """
     u_t2p = _unit(target_ne_m - position_ne_m)
     if obstacles.count == 0:
@@ -256,10 +259,11 @@ def avoidance_command(
             u_c = fused if np.any(fused) else u1
         else:
             u_c = u1
-        push = d_prox_m / max(d1, _EPS) if d1 < d_prox_m else 0.0  # Eq. 8
+        d_push = d_prox_m if push_prox_m is None else push_prox_m
+        push = d_push / max(d1, _EPS) if d1 < d_push else 0.0  # Eq. 8
         away = -_unit(p1 - position_ne_m)  # u_-H2T: away from the closest obstacle
         if push_obstacles is not None:
-            away = balanced_away(push_obstacles, position_ne_m, d_prox_m)
+            away = balanced_away(push_obstacles, position_ne_m, d_push)
         heading = _unit(push * away + u_c)  # Eq. 9
         d_speed = d1
         if speed_obstacles is not None:

@@ -269,6 +269,7 @@ class Planner:
         self.mode = PlannerMode.AVOID
         self.path: Vec = np.zeros((0, 2))
         self.path_index = 0
+        self._path_origin = np.zeros(2)
         self._hold_until_s: float | None = None
         self._pending: ReplanRequest | None = None
         self._last_replan_s = -np.inf
@@ -382,6 +383,8 @@ class Planner:
         if plan.astar.status is PathStatus.FOUND:
             self.path = plan.waypoints_ne_m
             self.path_index = 0
+            n, e = plan.request.spec.cell_to_world(*plan.request.start_cell)
+            self._path_origin = np.array([float(n), float(e)])
             self.mode = PlannerMode.FOLLOW_PATH
         else:
             self.path = np.zeros((0, 2))
@@ -402,9 +405,16 @@ class Planner:
         return None
 
     def _path_blocked(self, position: Vec) -> bool:
-        """True if the known map now blocks the rest of the path (from the vehicle on)."""
+        """True if the known map now blocks the rest of the path: the leg being flown (from
+        the path point before it) and every leg after it.
+
+        Not from the vehicle itself: near an obstacle the line from the vehicle to the next
+        point can clip a cell while the path is fine (the vector field takes the vehicle
+        back to it), and replanning on that made A* flip between two routes round a tree
+        (measured: 40 s lost in the dense forest, seed 1)."""
         spec = self.grid.spec
-        pts = np.vstack([position[None, :], self.path[self.path_index :]])
+        before = self.path[self.path_index - 1] if self.path_index > 0 else self._path_origin
+        pts = np.vstack([before[None, :], self.path[self.path_index :]])
         cells = np.stack(
             [
                 (pts[:, 0] - spec.origin_n_m) / spec.resolution_m,
@@ -447,6 +457,15 @@ class Planner:
             self.grid.occupied, self.grid.spec, position, self._brake_range_m
         )
         return obstacles
+
+    def _push_prox_m(self) -> float | None:
+        """Where the push-back acts: D_prox, or, on an A* path with the improved trigger,
+        within twice the A* inflation only. The path already keeps that clearance, and the
+        full D_prox push kept the vehicle from the path's gaps between trees (measured: the
+        dense forest, seed 1, timed out circling one gap)."""
+        if self.params.trigger is Trigger.IMPROVED and self.mode is PlannerMode.FOLLOW_PATH:
+            return min(self.params.d_prox_m, 2.0 * self.inflation_m)
+        return None
 
     def _speed_obstacles(self) -> ClosestObstacles | None:
         """The obstacles Eq. 10 reads ahead of the heading, None for the paper's D_1."""
@@ -709,6 +728,7 @@ class CoaaPlanner(Planner):
             self._arrival_limit(position, target, stops),
             speed_obstacles=self._speed_obstacles(),
             push_obstacles=self._near if p.push_back is PushBack.BALANCED else None,
+            push_prox_m=self._push_prox_m(),
         )
         self._d1_m = cmd.d1_m
         self._v_a = cmd.speed_limit_m_s

@@ -209,7 +209,12 @@ def test_a_stock_subscriber_sees_the_whole_flight(tmp_path: Path) -> None:
     assert with_path and all(p["path_ned_m"] for p in with_path)
     for p in with_path:  # A* paths end exactly on the leg's mission waypoint
         assert p["path_ned_m"][-1] == p["waypoints_ned_m"][p["waypoint_index"]]
-    assert plans[-1]["counters"]["scans"] >= 0.5 * len(w.scan_stamps) - 5
+    # Every scan published while the planner flew reached it (latest-value may drop a few).
+    first = min(c["scan_timestamp_s"] for c in stamped)
+    last = max(c["scan_timestamp_s"] for c in stamped)
+    flown = [t for t in w.scan_stamps if first <= t <= last]
+    assert len(flown) > 50
+    assert plans[-1]["counters"]["scans"] >= 0.9 * len(flown) - 2
 
     # -- events: mode changes, replans, waypoints, completion ----------------------------------
     events = s["events"]
