@@ -10,6 +10,8 @@
     └── FlightError            the flight could not be carried out
         ├── ConnectionTimeout  no autopilot answered in time
         ├── PreflightError     health never became OK
+        │   ├── HomeUnavailable    the vehicle reported no home in time
+        │   └── HomeMismatch       the mission does not fit the vehicle's home
         ├── ArmingDenied       the vehicle refused to arm
         ├── OffboardRejected   the vehicle refused OFFBOARD
         ├── ModeTakenAway      the pilot (or a failsafe) switched mode during the flight
@@ -51,6 +53,16 @@ class ConnectionTimeout(FlightError):
 
 class PreflightError(FlightError):
     """Vehicle health did not become OK within the timeout."""
+
+
+class HomeUnavailable(PreflightError):
+    """The vehicle reported no home position within the timeout (a geodetic mission
+    cannot be placed without it)."""
+
+
+class HomeMismatch(PreflightError):
+    """The vehicle's home does not fit the mission (far from the file's home, waypoints out
+    of range, or outside the geofence): planned for another field."""
 
 
 class ArmingDenied(FlightError):

@@ -15,6 +15,7 @@ release the GIL, so one more calling thread is within the binding's contract.
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import enum
 import logging
 import math
@@ -29,9 +30,11 @@ from coaa_offboard.errors import (
     ArmingDenied,
     ConnectionTimeout,
     FlightError,
+    HomeUnavailable,
     OffboardRejected,
     PreflightError,
 )
+from coaa_offboard.mission.schema import VehicleHome
 
 _log = logging.getLogger(__name__)
 
@@ -85,6 +88,9 @@ class Autopilot(Protocol):
     async def wait_healthy(self, timeout_s: float) -> None:
         """Local position, home and pre-arm checks OK (PreflightError on timeout)."""
 
+    async def home_position(self, timeout_s: float) -> VehicleHome:
+        """The vehicle's home (HOME_POSITION); HomeUnavailable after ``timeout_s``."""
+
     async def set_takeoff_altitude(self, altitude_m: float) -> None: ...
 
     async def arm(self) -> None: ...
@@ -132,6 +138,25 @@ _MODE_NAMES = {
 
 def _mode_of(flight_mode: Any) -> Mode:
     return _MODE_NAMES.get(getattr(flight_mode, "name", str(flight_mode)), Mode.OTHER)
+
+
+def _finite(value: Any) -> float | None:
+    x = float(value)
+    return x if math.isfinite(x) else None
+
+
+def _vehicle_home(h: Any) -> VehicleHome | None:
+    """MAVSDK's ``HomePosition`` as a :class:`VehicleHome`; None while unknown (NaN)."""
+    try:
+        return VehicleHome(
+            float(h.latitude_deg),
+            float(h.longitude_deg),
+            _finite(h.absolute_altitude_m),
+            _finite(getattr(h, "local_north_m", 0.0)) or 0.0,
+            _finite(getattr(h, "local_east_m", 0.0)) or 0.0,
+        )
+    except (ValueError, TypeError):  # NaN lat/lon: no home yet
+        return None
 
 
 def _route_mavsdk_log() -> None:
@@ -276,6 +301,26 @@ class MavsdkAutopilot:
             raise PreflightError(
                 f"vehicle not ready after {timeout_s:.0f} s: {', '.join(missing)}"
             ) from None
+
+    async def home_position(self, timeout_s: float) -> VehicleHome:
+        """MAVSDK's stored home if it has one, else the next HOME_POSITION."""
+        tel = self._telemetry_plugin
+        try:
+            async with asyncio.timeout(timeout_s):
+                with contextlib.suppress(Exception):  # no home stored yet
+                    home = _vehicle_home(await tel.home())
+                    if home is not None:
+                        return home
+                async for h in tel.subscribe_home():
+                    home = _vehicle_home(h)
+                    if home is not None:
+                        return home
+        except TimeoutError:
+            pass
+        raise HomeUnavailable(
+            f"the vehicle reported no home position within {timeout_s:.0f} s; a geodetic "
+            "mission without home is converted about it, so nothing was armed"
+        )
 
     # -- commands --------------------------------------------------------------------
     def _last_text(self, since: int) -> str:

@@ -1,5 +1,10 @@
 """``coaa-fly MISSION [--connect URL] [--sim] [--zenoh-config FILE] [--vehicle ID]
-[--log-dir DIR] [--rate-hz N]``: fly a mission file on PX4 through MAVSDK offboard with COAA*.
+[--log-dir DIR] [--rate-hz N] [--ignore-home-mismatch]``: fly a mission file on PX4 through
+MAVSDK offboard with COAA*.
+
+A ``frame: geodetic`` mission is converted about the vehicle's home before arming
+(:mod:`.home`); a ``home:`` in the file farther than ``home_tolerance_m`` from it refuses
+the flight unless ``--ignore-home-mismatch``.
 
 The flight is published on Zenoh (``coaa/<vehicle>/telemetry/*``, ``events``, and the
 ``status`` / ``map`` queryables; docs/zenoh.md, :mod:`.zenoh_telemetry`).
@@ -37,9 +42,10 @@ from coaa_offboard.app.executor import (
     make_mission_planner,
 )
 from coaa_offboard.app.flightlog import FlightLog, tick_stats_ms
+from coaa_offboard.app.home import MissionPlacement
 from coaa_offboard.errors import ConfigError
 from coaa_offboard.mission import load_mission
-from coaa_offboard.mission.schema import Mission
+from coaa_offboard.mission.schema import GeoPoint, Mission, VehicleHome
 
 DEFAULT_CONNECT = "udpin://127.0.0.1:14540"
 EXIT_OK, EXIT_FAILED, EXIT_USAGE = 0, 1, 2
@@ -61,6 +67,8 @@ class FlyOptions:
     rate_hz: float = 20.0
     progress: bool = True
     sim_ready_after_s: float = 2.0
+    ignore_home_mismatch: bool = False
+    """Fly a geodetic mission even when its ``home`` is far from the vehicle's."""
     overrides: dict[str, Any] = field(default_factory=dict)
     """ExecutorConfig fields to override (tests)."""
 
@@ -119,8 +127,12 @@ async def _show_progress(executor: Executor) -> None:
     from rich.text import Text
 
     console = Console(stderr=True)
+    home_shown = False
     with Live(Text(""), console=console, refresh_per_second=4, transient=False) as live:
         while True:
+            if executor.progress.home and not home_shown:
+                live.console.print(Text(f"coaa-fly: {executor.progress.home}"))
+                home_shown = True
             live.update(Text(_progress_text(executor.progress)))
             await asyncio.sleep(0.25)
 
@@ -160,17 +172,27 @@ async def run_flight(
             settings = ZenohSettings(config_file=opts.zenoh_config or sim_stack.zenoh_config)
         else:
             settings = ZenohSettings(connect=(sim_stack.zenoh_endpoint,))
-        origin = None
-        if mission.frame == "geodetic":
-            origin = mission.sim_home
     else:
         connect_url = opts.connect_url
         settings = ZenohSettings(config_file=opts.zenoh_config)
-        origin = None
     config = executor_config(mission, opts, connect_url)
-    planner: PlannerLike = make_mission_planner(mission, opts.rate_hz, origin=origin)
-    if wrap_planner is not None:
-        planner = wrap_planner(planner)
+
+    def build_planner(origin: VehicleHome | GeoPoint | None) -> PlannerLike:
+        built: PlannerLike = make_mission_planner(mission, opts.rate_hz, origin=origin)
+        return built if wrap_planner is None else wrap_planner(built)
+
+    # A geodetic mission flies about the vehicle's home, known after PREFLIGHT's health
+    # check; until then the planner is a stand-in about the mission's planning origin.
+    planner = build_planner(mission.planning_origin)
+    placement: MissionPlacement | None = None
+    if mission.frame == "geodetic":
+
+        def place(home: VehicleHome) -> PlannerLike:
+            placed = build_planner(home)
+            zenoh_rec.set_waypoints([(w.north_m, w.east_m) for w in placed.mission])
+            return placed
+
+        placement = MissionPlacement(mission, place, ignore_mismatch=opts.ignore_home_mismatch)
     flight_log = FlightLog(log_dir)
     session = open_session(settings)
     with (
@@ -185,13 +207,13 @@ async def run_flight(
             BridgeScanSource(bridge),
             config,
             recorder=TeeRecorder(flight_log, zenoh_rec),
+            placement=placement,
         )
-        grid = planner.grid
         queryable = StatusQueryable(
             session,
             vehicle,
             status=lambda: status_snapshot(executor, vehicle),
-            map_snapshot=lambda: map_snapshot(grid, vehicle),
+            map_snapshot=lambda: map_snapshot(executor.planner.grid, vehicle),
         )
         extras = getattr(executor.autopilot, "attitude_battery", None)
         if on_executor is not None:
@@ -231,6 +253,11 @@ async def run_flight(
         "tick_timing": tick_stats_ms(executor.tick_trace),
         "telemetry": dataclasses.asdict(publisher.stats()),
     }
+    if executor.home_used is not None:
+        extra["home"] = {
+            **executor.home_used.event_fields(),
+            "text": executor.home_used.text(),
+        }
     if sim_stack is not None:
         truth = sim_stack.truth()
         extra["collisions"] = truth.collisions
@@ -239,6 +266,7 @@ async def run_flight(
         )
         extra["world"] = sim_stack.world.name
     summary = flight_log.summary(result, executor.send_times_s, extra)
+    planner = executor.planner  # a geodetic mission's, placed about the vehicle's home
     waypoints = [(w.north_m, w.east_m) for w in planner.mission]
     paths = flight_log.write_outputs(summary, planner.grid, waypoints)
     if result.ok:
@@ -284,6 +312,12 @@ def build_parser() -> argparse.ArgumentParser:
         "--rate-hz", type=float, default=20.0, help="control loop rate, 1-50 (default 20)"
     )
     ap.add_argument("--no-progress", action="store_true", help="no live progress line")
+    ap.add_argument(
+        "--ignore-home-mismatch",
+        action="store_true",
+        help="fly a geodetic mission even when its home is farther than home_tolerance_m "
+        "from the vehicle's home (the waypoints keep their lat/lon)",
+    )
     return ap
 
 
@@ -309,6 +343,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         log_dir=args.log_dir,
         rate_hz=args.rate_hz,
         progress=not args.no_progress,
+        ignore_home_mismatch=args.ignore_home_mismatch,
     )
     log_dir = opts.log_dir or Path("flights") / f"{mission.name}-{time.strftime('%Y%m%d-%H%M%S')}"
     opts = FlyOptions(**{**opts.__dict__, "log_dir": log_dir})
@@ -351,6 +386,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             if "collisions" in s
             else ""
         )
+        + (f"\n  {s['home']['text']}" if "home" in s else "")
         + f"\n  summary: {outcome.paths['summary']}",
         file=sys.stderr if not r.ok else sys.stdout,
     )

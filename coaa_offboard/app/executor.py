@@ -33,7 +33,7 @@ import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field, replace
 from pathlib import Path
-from typing import Any, Literal, Protocol
+from typing import TYPE_CHECKING, Any, Literal, Protocol
 
 import numpy as np
 
@@ -63,13 +63,18 @@ from coaa_offboard.errors import (
     ArmingDenied,
     ConnectionTimeout,
     FlightError,
+    HomeMismatch,
+    HomeUnavailable,
     LinkLost,
     ModeTakenAway,
     OffboardRejected,
     PreflightError,
     SensorError,
 )
-from coaa_offboard.mission.schema import Mission
+from coaa_offboard.mission.schema import Mission, VehicleHome
+
+if TYPE_CHECKING:
+    from coaa_offboard.app.home import HomeUsed
 
 _log = logging.getLogger(__name__)
 
@@ -114,6 +119,8 @@ class StepTimeout(FlightError):
 EXIT_REASONS: dict[type[BaseException], str] = {
     ConnectionTimeout: "connection_timeout",
     PreflightError: "preflight_failed",
+    HomeUnavailable: "home_unavailable",
+    HomeMismatch: "home_mismatch",
     ArmingDenied: "arming_denied",
     OffboardRejected: "offboard_rejected",
     ModeTakenAway: "mode_taken_away",
@@ -216,6 +223,14 @@ class PlannerLike(Protocol):
     ) -> PlannerOutput: ...
 
     def accept_plan(self, plan: PlanResult) -> None: ...
+
+
+class MissionPlacement(Protocol):
+    """Builds the planner once the vehicle's home is known (geodetic missions,
+    :class:`coaa_offboard.app.home.MissionPlacement`)."""
+
+    def place(self, home: VehicleHome) -> tuple[PlannerLike, HomeUsed]:
+        """The planner about ``home``; HomeMismatch when the mission does not fit it."""
 
 
 class FlightRecorder(Protocol):
@@ -389,6 +404,8 @@ class Progress:
     stuck_events: int = 0
     setpoint_rate_hz: float = 0.0
     holding: str = ""
+    home: str = ""
+    """Which home a geodetic mission was converted about ("" until then, or local_ned)."""
 
 
 @dataclass
@@ -465,6 +482,9 @@ class Executor:
         Flight log sink.
     watchdog
         Build the command watchdog thread (default: yes).
+    placement
+        Geodetic missions: after the health check, the planner is replaced by
+        ``placement.place(vehicle home)`` (``planner`` is a stand-in until then).
     """
 
     def __init__(
@@ -478,8 +498,11 @@ class Executor:
         recorder: FlightRecorder | None = None,
         watchdog: bool = True,
         watchdog_clock: Callable[[], float] = time.monotonic,
+        placement: MissionPlacement | None = None,
     ) -> None:
         self.autopilot = autopilot
+        self.placement = placement
+        self.home_used: HomeUsed | None = None
         self.planner = planner
         self.scans = scans
         self.config = config
@@ -571,7 +594,11 @@ class Executor:
         warm: asyncio.Future[float] | None = None
         if cfg.warm_up_jit:  # compiles on the planner thread while the vehicle gets ready
             warm = asyncio.get_running_loop().run_in_executor(self._planner_pool, self._warm_up)
+        healthy_from = self.clock.now()
         await self.autopilot.wait_healthy(cfg.health_timeout_s)
+        if self.placement is not None:
+            left_s = cfg.health_timeout_s - (self.clock.now() - healthy_from)
+            await self._place_mission(self.placement, max(left_s, 1.0))
         await self._wait_first_scan()
         if warm is not None:
             await self._finish_warm_up(warm)
@@ -663,6 +690,14 @@ class Executor:
             warmup_s=round(self.warmup_s, 4),
             waited_s=round(time.perf_counter() - t0, 4),
         )
+
+    async def _place_mission(self, placement: MissionPlacement, timeout_s: float) -> None:
+        """Convert the mission about the vehicle's home (before arming)."""
+        home = await self.autopilot.home_position(timeout_s)
+        self.planner, used = placement.place(home)
+        self.home_used = used
+        self.progress.home = used.text()
+        self.recorder.event(self.clock.now(), "home", **used.event_fields())
 
     async def _wait_first_scan(self) -> None:
         cfg = self.config

@@ -14,7 +14,11 @@ from coaa_offboard.app.executor import ScanReading
 from coaa_offboard.app.setpoints import OffboardSetpoint
 from coaa_offboard.core.scan import Scan
 from coaa_offboard.core.setpoints import PX4_MPC_XY_P
-from coaa_offboard.errors import ArmingDenied, OffboardRejected
+from coaa_offboard.errors import ArmingDenied, HomeUnavailable, OffboardRejected
+from coaa_offboard.mission.schema import PX4_SITL_HOME, VehicleHome
+
+SITL_HOME = VehicleHome(*PX4_SITL_HOME)
+"""PX4 SITL's default home, the fake's (at its local origin)."""
 
 
 class FakeClock:
@@ -43,14 +47,20 @@ class FakeFaults:
 
 class FakeAutopilot:
     """A point mass following PX4's position loop ``v = v_ff + 0.95 (p_sp - p)``, clipped
-    at ``max_speed_m_s``, advanced lazily on every ``telemetry()`` call."""
+    at ``max_speed_m_s``, advanced lazily on every ``telemetry()`` call. ``home`` is what
+    it reports as its home (None: never any)."""
 
     def __init__(
-        self, clock: FakeClock, faults: FakeFaults | None = None, max_speed_m_s: float = 12.0
+        self,
+        clock: FakeClock,
+        faults: FakeFaults | None = None,
+        max_speed_m_s: float = 12.0,
+        home: VehicleHome | None = SITL_HOME,
     ) -> None:
         self.clock = clock
         self.faults = faults or FakeFaults()
         self.max_speed_m_s = max_speed_m_s
+        self.home = home
         self.p = np.zeros(3)
         self.v = np.zeros(3)
         self.mode = Mode.HOLD
@@ -126,6 +136,13 @@ class FakeAutopilot:
 
     async def wait_healthy(self, timeout_s: float) -> None:
         self.calls.append("wait_healthy")
+
+    async def home_position(self, timeout_s: float) -> VehicleHome:
+        self.calls.append("home_position")
+        if self.home is None:
+            await self.clock.sleep(timeout_s)
+            raise HomeUnavailable(f"the vehicle reported no home position within {timeout_s:.0f} s")
+        return self.home
 
     async def set_takeoff_altitude(self, altitude_m: float) -> None:
         self.takeoff_alt_m = altitude_m

@@ -205,6 +205,11 @@ class ZenohRecorder:
         self._scans = 0
         self._stuck = 0
 
+    def set_waypoints(self, waypoints_ne_m: Sequence[tuple[float, float]]) -> None:
+        """The mission's waypoints changed (a geodetic mission placed about the vehicle's
+        home before arming)."""
+        self._waypoints = [[float(n), float(e)] for n, e in waypoints_ne_m]
+
     # -- FlightRecorder ------------------------------------------------------------------
     def event(self, now_s: float, name: str, **fields: Any) -> None:
         mapped = contract_event(name, fields)

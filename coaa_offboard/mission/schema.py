@@ -7,7 +7,10 @@ relative to the model, so that :mod:`coaa_offboard.mission.loader` can name it.
 
 Frames: ``local_ned`` points are north/east metres from the take-off point (the origin of
 the project's NED frame, docs/frames.md); ``geodetic`` points are WGS84 lat/lon degrees,
-converted to NED about home with :func:`coaa_offboard.mission.geo.geodetic_to_ned`.
+converted to NED about home with :func:`coaa_offboard.mission.geo.geodetic_to_ned`. A
+geodetic mission may leave ``home`` out: it validates without one, and the conversion waits
+until the vehicle's home is known (:class:`VehicleHome`, passed to
+:meth:`Mission.resolved_waypoints` by the flight executor).
 
 Regenerate ``missions/schema.json`` with ``python -m coaa_offboard.mission.schema``.
 """
@@ -48,6 +51,8 @@ MAX_SPEED_M_S = 12.0
 """Upper bound on ``v_max_m_s`` [m/s]."""
 MAX_RANGE_M = 10_000.0
 """Waypoints and fence vertices must lie within this distance of the origin [m]."""
+HOME_TOLERANCE_M = 50.0
+"""Default ``home_tolerance_m``: how far the vehicle's home may be from the file's [m]."""
 PX4_SITL_HOME = (47.397742, 8.545594, 488.0)
 """PX4 SITL's default home (lat [deg], lon [deg], alt AMSL [m]), the mock's default."""
 
@@ -84,6 +89,40 @@ class GeoPoint(BaseModel):
     lat_deg: float = Field(ge=-90.0, le=90.0, description="Latitude [deg], WGS84.")
     lon_deg: float = Field(ge=-180.0, le=180.0, description="Longitude [deg], WGS84.")
     alt_m: float | None = Field(default=None, description="Altitude AMSL [m] (informative).")
+
+
+@dataclass(frozen=True)
+class VehicleHome:
+    """The vehicle's home as the autopilot reports it (MAVLink HOME_POSITION).
+
+    Parameters
+    ----------
+    lat_deg, lon_deg
+        Latitude and longitude [deg], WGS84.
+    alt_m
+        Altitude AMSL [m], None when unknown.
+    north_m, east_m
+        Where home is in the vehicle's local NED frame [m] (0, 0 when home is the local
+        origin, as at boot); geodetic points convert to ``(north_m, east_m)`` plus their
+        offset from home.
+    """
+
+    lat_deg: float
+    lon_deg: float
+    alt_m: float | None = None
+    north_m: float = 0.0
+    east_m: float = 0.0
+
+    def __post_init__(self) -> None:
+        values = (self.lat_deg, self.lon_deg, self.north_m, self.east_m)
+        if not all(math.isfinite(v) for v in values):
+            raise ValueError(f"a home needs finite coordinates, got {self}")
+        if not (-90.0 <= self.lat_deg <= 90.0 and -180.0 <= self.lon_deg <= 180.0):
+            raise ValueError(f"home latitude/longitude out of range: {self}")
+
+
+Origin = GeoPoint | VehicleHome
+"""A centre of the geodetic -> NED conversion: the file's home or the vehicle's."""
 
 
 class NedVertex(BaseModel):
@@ -499,8 +538,18 @@ class Mission(BaseModel):
     )
     home: GeoPoint | None = Field(
         default=None,
-        description="Geodetic only: the point waypoints are converted about. If absent, "
-        "the vehicle's home is used at run time.",
+        description="Geodetic only: where the mission was planned to take off. coaa-fly "
+        "converts the waypoints about the vehicle's home and refuses to fly when that is "
+        "farther than home_tolerance_m from this one. If absent, any vehicle home is "
+        "accepted.",
+    )
+    home_tolerance_m: float = Field(
+        default=HOME_TOLERANCE_M,
+        gt=0.0,
+        le=MAX_RANGE_M,
+        description="Geodetic with home only: refuse to fly when the vehicle's home is "
+        "farther than this from home [m] (a mission planned for another field; "
+        "coaa-fly --ignore-home-mismatch overrides).",
     )
     altitude_m: float = Field(
         gt=0.0, le=500.0, description="Flight altitude above the take-off point [m]."
@@ -565,6 +614,18 @@ class Mission(BaseModel):
             )
         if self.frame == "local_ned" and self.home is not None:
             raise rule_error("home", "expected no home with frame local_ned (only geodetic)")
+        if (
+            self.frame == "geodetic"
+            and self.home is None
+            and self.sim is not None
+            and self.sim.home is None
+        ):
+            raise rule_error(
+                "sim.home",
+                "expected a home for the simulated vehicle: with frame geodetic and no home "
+                "in the file, the simulation needs sim.home to place the world and the mock "
+                "autopilot",
+            )
         self._check_frames()
         self._check_range()
         self._check_geofence()
@@ -580,6 +641,13 @@ class Mission(BaseModel):
         for k, v in enumerate(self.geofence or ()):
             if not isinstance(v, want_v):
                 raise rule_error(f"geofence[{k}]", f"expected {keys} (frame {self.frame})")
+
+    @property
+    def planning_origin(self) -> GeoPoint | None:
+        """Where a geodetic mission is checked at load time (``home``, else ``sim.home``,
+        else the first waypoint); None for local_ned. A stand-in until the vehicle's home
+        is known, not where the vehicle takes off."""
+        return self._reference() if self.frame == "geodetic" else None
 
     def _reference(self) -> GeoPoint:
         """Projection centre for load-time checks of a geodetic mission."""
@@ -610,29 +678,13 @@ class Mission(BaseModel):
                     f"expected within {MAX_RANGE_M:.0f} m of {origin}, got {d:.0f} m away",
                 )
 
-    def _points_ned(self, ref: GeoPoint | None) -> list[tuple[float, float]]:
-        out: list[tuple[float, float]] = []
-        for wp in self.waypoints:
-            if isinstance(wp, NedWaypoint):
-                out.append((wp.north_m, wp.east_m))
-            else:
-                if ref is None:
-                    raise TypeError("a geodetic point needs a reference")
-                out.append(geodetic_to_ned(wp.lat_deg, wp.lon_deg, ref.lat_deg, ref.lon_deg))
-        return out
+    def _points_ned(self, ref: Origin | None) -> list[tuple[float, float]]:
+        return [_to_ned(wp, ref) for wp in self.waypoints]
 
-    def _fence_ned(self, ref: GeoPoint | None) -> list[tuple[float, float]] | None:
+    def _fence_ned(self, ref: Origin | None) -> list[tuple[float, float]] | None:
         if self.geofence is None:
             return None
-        out: list[tuple[float, float]] = []
-        for v in self.geofence:
-            if isinstance(v, NedVertex):
-                out.append((v.north_m, v.east_m))
-            else:
-                if ref is None:
-                    raise TypeError("a geodetic point needs a reference")
-                out.append(geodetic_to_ned(v.lat_deg, v.lon_deg, ref.lat_deg, ref.lon_deg))
-        return out
+        return [_to_ned(v, ref) for v in self.geofence]
 
     def _check_geofence(self) -> None:
         ref = self._reference() if self.frame == "geodetic" else None
@@ -666,19 +718,21 @@ class Mission(BaseModel):
 
     # --- for the executor ---------------------------------------------------------------
 
-    def resolved_waypoints(self, origin: GeoPoint | None = None) -> tuple[ResolvedWaypoint, ...]:
+    def resolved_waypoints(self, origin: Origin | None = None) -> tuple[ResolvedWaypoint, ...]:
         """Waypoints in local NED [m] with mission defaults applied.
 
         Parameters
         ----------
         origin
-            Geodetic missions only: the lat/lon of the NED origin (the vehicle's home /
-            take-off point, from telemetry). Default: the mission's ``home``.
+            Geodetic missions only: the conversion centre, normally the vehicle's home
+            (:class:`VehicleHome`, with its place in the local frame); a :class:`GeoPoint`
+            is taken as the local origin. Default: the mission's ``home``.
 
         Raises
         ------
         MissionError
-            A geodetic mission with neither ``home`` nor ``origin``.
+            A geodetic mission with neither ``home`` nor ``origin`` (an offline tool on a
+            mission that leaves the home to the vehicle).
         """
         points = self._points_ned(self._origin(origin))
         out = []
@@ -696,9 +750,7 @@ class Mission(BaseModel):
             )
         return tuple(out)
 
-    def geofence_ned(
-        self, origin: GeoPoint | None = None
-    ) -> tuple[tuple[float, float], ...] | None:
+    def geofence_ned(self, origin: Origin | None = None) -> tuple[tuple[float, float], ...] | None:
         """The geofence as (north_m, east_m) vertices [m], or None; ``origin`` as in
         :meth:`resolved_waypoints`."""
         if self.geofence is None:
@@ -707,14 +759,16 @@ class Mission(BaseModel):
         assert fence is not None
         return tuple(fence)
 
-    def _origin(self, origin: GeoPoint | None) -> GeoPoint | None:
+    def _origin(self, origin: Origin | None) -> Origin | None:
         if self.frame == "local_ned":
             return None
         ref = origin or self.home
         if ref is None:
             raise MissionError(
-                f"mission {self.name!r}: home: frame geodetic needs a home; none in the file "
-                "and none given from the vehicle"
+                f"mission {self.name!r}: home: required here: the waypoints are lat/lon "
+                "(frame geodetic) and the file has no home, so they cannot be converted to "
+                "north/east metres offline; add home: {lat_deg: ..., lon_deg: ...} "
+                "(coaa-fly does not need it: it uses the vehicle's home)"
             )
         return ref
 
@@ -741,13 +795,28 @@ class Mission(BaseModel):
     @property
     def sim_home(self) -> GeoPoint:
         """Home of the mock autopilot: ``sim.home``, else the mission's home, else PX4
-        SITL's default."""
+        SITL's default (local_ned missions, or no ``sim`` section: a geodetic mission with a
+        ``sim`` section has one of the first two, validation checks it)."""
         if self.sim is not None and self.sim.home is not None:
             return self.sim.home
         if self.home is not None:
             return self.home
         lat, lon, alt = PX4_SITL_HOME
         return GeoPoint(lat_deg=lat, lon_deg=lon, alt_m=alt)
+
+
+def _to_ned(
+    point: NedWaypoint | GeoWaypoint | NedVertex | GeoVertex, ref: Origin | None
+) -> tuple[float, float]:
+    """A point in local NED [m]; geodetic ones about ``ref`` (plus its local offset)."""
+    if isinstance(point, NedWaypoint | NedVertex):
+        return (point.north_m, point.east_m)
+    if ref is None:
+        raise TypeError("a geodetic point needs a reference")
+    n, e = geodetic_to_ned(point.lat_deg, point.lon_deg, ref.lat_deg, ref.lon_deg)
+    if isinstance(ref, VehicleHome):
+        return (n + ref.north_m, e + ref.east_m)
+    return (n, e)
 
 
 def mission_json_schema() -> dict[str, Any]:

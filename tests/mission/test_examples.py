@@ -28,6 +28,7 @@ def test_examples_exist() -> None:
         "random_maze.yaml",
         "movingai_maze.yaml",
         "geodetic_estate.yaml",
+        "geodetic_no_home.yaml",
     } <= names
     assert [p.name for p in PLAN_EXAMPLES] == ["estate_route.plan"]
 
@@ -94,6 +95,15 @@ def test_geodetic_example_matches_the_estate_world_route() -> None:
     assert m.sim_home.lat_deg == pytest.approx(47.397742)
 
 
+def test_geodetic_example_without_home_flies_the_same_route_about_the_vehicle() -> None:
+    """In simulation the vehicle's home is sim.home, so the route is geodetic_estate's."""
+    m = load_mission(MISSIONS / "geodetic_no_home.yaml")
+    with_home = load_mission(MISSIONS / "geodetic_estate.yaml")
+    assert m.home is None
+    assert m.resolved_waypoints(m.sim_home) == with_home.resolved_waypoints()
+    assert m.geofence_ned(m.sim_home) == with_home.geofence_ned()
+
+
 @pytest.mark.parametrize(
     "path", [p for p in YAML_EXAMPLES if "sim:" in p.read_text()], ids=lambda p: p.name
 )
@@ -105,7 +115,9 @@ def test_example_route_is_flyable_in_its_world(path: Path) -> None:
     assert m.sim is not None
     world = worlds.build_world(m.sim.world.spec(), base_dir=path.parent)
     s_n, s_e = world.start
-    points = [(s_n, s_e)] + [(s_n + w.north_m, s_e + w.east_m) for w in m.resolved_waypoints()]
+    # The mock autopilot's home is sim_home (a geodetic mission is flown about it).
+    route = m.resolved_waypoints(m.sim_home if m.frame == "geodetic" else None)
+    points = [(s_n, s_e)] + [(s_n + w.north_m, s_e + w.east_m) for w in route]
     size_n, size_e = world.size_m
     for n, e in points:
         assert 0.0 < n < size_n and 0.0 < e < size_e

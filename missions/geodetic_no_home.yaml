@@ -1,0 +1,27 @@
+# The geodetic_estate route with no `home:`: coaa-fly converts the lat/lon waypoints and the
+# geofence about the vehicle's home (MAVSDK telemetry home, HOME_POSITION) after the health
+# check and before arming, as QGroundControl does, and logs which home it used. Any vehicle
+# home is accepted as long as the route lies within 10 km of it and the home is inside the
+# geofence. Offline tools that need a home (convert --local-ned, resolved_waypoints() without
+# an origin) report that it is missing; the simulation places its world and mock autopilot
+# at sim.home, which a geodetic mission without home must therefore give.
+version: 1
+name: geodetic_no_home
+description: Palm estate route in lat/lon, flown about whatever home the vehicle reports.
+frame: geodetic
+altitude_m: 5.0
+cruise_speed_m_s: 4.0
+acceptance_radius_m: 1.5
+waypoints:
+  - {name: stop-1, lat_deg: 47.3979655, lon_deg: 8.5466070}   # N 24.85 m, E 76.25 m
+  - {name: stop-2, lat_deg: 47.3983468, lon_deg: 8.5458870}   # N 67.25 m, E 22.05 m
+  - {name: target, lat_deg: 47.3985168, lon_deg: 8.5468362}   # N 86.15 m, E 93.5 m
+geofence:
+  - {lat_deg: 47.3977060, lon_deg: 8.5455409}   # N -4, E -4
+  - {lat_deg: 47.3985514, lon_deg: 8.5455409}   # N 90, E -4
+  - {lat_deg: 47.3985514, lon_deg: 8.5468827}   # N 90, E 97
+  - {lat_deg: 47.3977060, lon_deg: 8.5468827}   # N -4, E 97
+end_action: rtl
+sim:
+  world: {type: palm_estate, seed: 7}
+  home: {lat_deg: 47.397742, lon_deg: 8.545594, alt_m: 488.0}
