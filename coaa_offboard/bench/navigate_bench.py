@@ -67,6 +67,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "path lengths); applied before --limit",
     )
     parser.add_argument(
+        "--workers", type=int, default=1, metavar="N",
+        help="fly the scenarios in N processes (default 1; the figures do not change)",
+    )  # fmt: skip
+    parser.add_argument(
         "--algorithm",
         choices=[a.value for a in Algorithm],
         default=Algorithm.COAA.value,
@@ -183,6 +187,20 @@ def summarize(rows: Sequence[dict[str, Any]]) -> dict[str, Any]:
     }
 
 
+_WORKER_WORLD: World | None = None
+
+
+def _init_worker(map_path: Path, cell_m: float) -> None:
+    global _WORKER_WORLD
+    _WORKER_WORLD = walled_world(map_path, cell_m)
+
+
+def _fly_in_worker(job: tuple[Scenario, float, Algorithm]) -> dict[str, Any]:
+    assert _WORKER_WORLD is not None
+    s, cell_m, algorithm = job
+    return fly_scenario(_WORKER_WORLD, s, cell_m, algorithm)
+
+
 def navigate(
     map_path: Path,
     scen_path: Path,
@@ -191,8 +209,12 @@ def navigate(
     limit: int | None = None,
     every: int | None = None,
     progress: ProgressFn | None = None,
+    workers: int = 1,
 ) -> dict[str, Any]:
     """Fly the selected scenarios; ``{"summary": {...}, "scenarios": [...]}``.
+
+    With ``workers`` > 1 the flights run in that many processes (each builds the world once);
+    every flight is deterministic, so the figures are the same, only ``wall_s`` changes.
 
     Raises
     ------
@@ -210,10 +232,22 @@ def navigate(
     world = walled_world(map_path, cell_m)
     build_s = time.perf_counter() - t0
     rows: list[dict[str, Any]] = []
-    for s in chosen:
-        rows.append(fly_scenario(world, s, cell_m, algorithm))
-        if progress is not None:
-            progress(len(rows), len(chosen), rows[-1])
+    if workers > 1 and len(chosen) > 1:
+        from concurrent.futures import ProcessPoolExecutor
+
+        jobs = [(s, cell_m, algorithm) for s in chosen]
+        with ProcessPoolExecutor(
+            min(workers, len(chosen)), initializer=_init_worker, initargs=(map_path, cell_m)
+        ) as pool:
+            for row in pool.map(_fly_in_worker, jobs):
+                rows.append(row)
+                if progress is not None:
+                    progress(len(rows), len(chosen), row)
+    else:
+        for s in chosen:
+            rows.append(fly_scenario(world, s, cell_m, algorithm))
+            if progress is not None:
+                progress(len(rows), len(chosen), rows[-1])
     summary = {
         "map": str(map_path),
         "scen": str(scen_path),
@@ -252,7 +286,7 @@ def _print_table(result: dict[str, Any]) -> None:
 
 def run(args: argparse.Namespace) -> int:
     """Fly and print; returns 0 (all succeeded), 1 (a failure) or 2 (bad input)."""
-    for name in ("limit", "every"):
+    for name in ("limit", "every", "workers"):
         value = getattr(args, name)
         if value is not None and value < 1:
             print(f"coaa-bench navigate: --{name} must be >= 1, got {value}", file=sys.stderr)
@@ -265,6 +299,7 @@ def run(args: argparse.Namespace) -> int:
             Algorithm(args.algorithm),
             args.limit,
             args.every,
+            workers=args.workers,
         )
     except ConfigError as exc:
         print(f"coaa-bench navigate: {exc}", file=sys.stderr)

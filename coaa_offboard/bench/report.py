@@ -325,7 +325,7 @@ def section_navigate(
 
             result = navigate_bench.navigate(
                 packaged_map_dir() / nm.map_name, scen, nm.cell_m,
-                limit=settings.nav_count, every=every, progress=tick,
+                limit=settings.nav_count, every=every, progress=tick, workers=2,
             )  # fmt: skip
             bar.remove_task(task)
             s = result["summary"]

@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import enum
 import time
+from collections import deque
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -39,7 +40,7 @@ from coaa_offboard.core.planner import (
 )
 from coaa_offboard.core.setpoints import AnchorShaper
 from coaa_offboard.sim.rangefinder import RangefinderParams, simulate_scan
-from coaa_offboard.sim.vehicle import Setpoint, VehicleModel, VehicleParams
+from coaa_offboard.sim.vehicle import Setpoint, VehicleModel, VehicleParams, VehicleState
 from coaa_offboard.sim.world import World
 
 
@@ -77,6 +78,11 @@ class SimConfig:
     anchor_max_m
         Largest lead of the position setpoint over the vehicle
         (:class:`coaa_offboard.core.setpoints.AnchorShaper`, as ``coaa-fly`` sends) [m].
+    state_delay_ticks, command_delay_ticks
+        Latency of the live link, in control periods: the planner sees the vehicle's state
+        (and scans are taken) this many ticks late, and a setpoint reaches the vehicle this
+        many ticks after it was computed (``coaa-fly`` on MAVSDK: telemetry and the send
+        path each add up to about one period). 0 for none.
     """
 
     algorithm: Algorithm = Algorithm.COAA
@@ -90,6 +96,8 @@ class SimConfig:
     prior_map: Path | None = None
     record_every: int = 2
     anchor_max_m: float = 1.0
+    state_delay_ticks: int = 0
+    command_delay_ticks: int = 0
 
 
 @dataclass
@@ -215,7 +223,11 @@ def run_mission(
     state = model.state
     last_calls = 0
     shaper = AnchorShaper(cfg.anchor_max_m)
+    seen: deque[VehicleState] = deque(maxlen=cfg.state_delay_ticks + 1)
+    sent: deque[Setpoint] = deque()
     while t < cfg.max_time_s:
+        seen.append(state)
+        state = seen[0]  # what the planner sees (the truth is checked on model.state)
         pos = state.position_ned_m[:2].copy()
         scan = None
         if t + 1e-9 >= next_scan_s:
@@ -244,6 +256,11 @@ def run_mission(
             -alt,
             feedforward_ned_m_s=(float(v[0]), float(v[1]), 0.0),
         )
+        sent.append(sp)
+        if len(sent) > cfg.command_delay_ticks:
+            sp = sent.popleft()
+        else:  # nothing has arrived yet: the vehicle hovers where it took off
+            sp = Setpoint.position(float(start[0]), float(start[1]), -alt)
         state = model.step(sp, dt)
         t += dt
         ticks += 1

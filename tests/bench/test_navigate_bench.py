@@ -80,3 +80,16 @@ def test_bad_input_exits_2(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -
     assert run([str(tmp_path / "none.map"), str(SCEN), "--cell-m", "2"]) == 2
     assert run([str(MAP), str(SCEN), "--cell-m", "2", "--every", "0"]) == 2
     assert "navigate" in capsys.readouterr().err
+
+
+def test_workers_give_the_same_flights(capsys: pytest.CaptureFixture[str]) -> None:
+    args = [str(MAP), str(SCEN), "--cell-m", "5", "--json", "--limit", "3"]
+    run(args)
+    serial = json.loads(capsys.readouterr().out)["scenarios"]
+    run([*args, "--workers", "2"])
+    parallel = json.loads(capsys.readouterr().out)["scenarios"]
+    drop = {"wall_s", "cpu_s", "planning_cpu_s"}
+    assert [{k: v for k, v in r.items() if k not in drop} for r in serial] == [
+        {k: v for k, v in r.items() if k not in drop} for r in parallel
+    ]
+    assert run([*args, "--workers", "0"]) == 2

@@ -51,3 +51,28 @@ def test_runs_are_deterministic() -> None:
     b = run_mission(world, PlannerParams(), SimConfig(max_time_s=30.0))
     assert np.array_equal(a.trajectory_ne_m, b.trajectory_ne_m)
     assert a.astar_expansions == b.astar_expansions
+
+
+def test_link_latency_delays_the_vehicle_and_is_still_flown_safely() -> None:
+    """100 ms of telemetry and 100 ms of command latency (twice a live MAVSDK link's): the
+    vehicle starts later, and the blocks map is still flown without touching anything."""
+    world = random_map("blocks", 1)
+    cfg = SimConfig(Algorithm.COAA, max_time_s=200.0, record_every=1)
+    prompt = run_mission(world, PlannerParams(), cfg)
+    late = run_mission(
+        world,
+        PlannerParams(),
+        SimConfig(
+            Algorithm.COAA, max_time_s=200.0, record_every=1,
+            state_delay_ticks=2, command_delay_ticks=2,
+        ),
+    )  # fmt: skip
+    start = np.asarray(world.start)
+
+    def first_move(traj: np.ndarray) -> int:
+        return int(np.argmax(np.hypot(*(traj - start).T) > 0.01))
+
+    # No command reaches the vehicle for two ticks: it sets off two ticks later.
+    assert first_move(late.trajectory_ne_m) - first_move(prompt.trajectory_ne_m) >= 2
+    assert late.success and late.collisions == 0, late.reason
+    assert late.min_clearance_m > 0.4
