@@ -11,8 +11,8 @@ beam per sensor). Both become :class:`~coaa_offboard.core.scan.Scan` in ``body_f
   ``YAW_315``, 45 deg apart) are gathered into one 8-beam scan; a sector not heard from for
   ``max_age_s`` is NaN. Up/down sensors are ignored (the planner is planar).
 
-Run: ``python -m coaa_offboard.zenoh_io.mavlink_bridge --mavlink udpin:127.0.0.1:14540
---vehicle uav1``.
+Run: ``coaa-mavlink-bridge --mavlink udpin:127.0.0.1:14540 --vehicle uav1`` (or
+``python -m coaa_offboard.zenoh_io.mavlink_bridge ...``).
 """
 
 from __future__ import annotations
@@ -27,9 +27,20 @@ from typing import Any
 import numpy as np
 
 from coaa_offboard.core.scan import Scan
-from coaa_offboard.errors import CoaaError
+from coaa_offboard.errors import CoaaError, ConfigError
 from coaa_offboard.zenoh_io.bridge import ScanPublisher
-from coaa_offboard.zenoh_io.config import DEFAULT_ENDPOINT, ZenohSettings, open_session
+from coaa_offboard.zenoh_io.config import (
+    DEFAULT_ENDPOINT,
+    ZenohSettings,
+    load_config_file,
+    open_session,
+)
+from coaa_offboard.zenoh_io.keys import check_vehicle_id, scan_key
+
+PROG = "coaa-mavlink-bridge"
+DEFAULT_MAVLINK_URL = "udpin:127.0.0.1:14540"
+DEFAULT_VEHICLE = "uav1"
+_NET_SCHEMES = ("udp", "udpin", "udpout", "udpbcast", "tcp", "tcpin")
 
 UINT16_MAX = 65535
 MAV_FRAME_GLOBAL = 0
@@ -119,56 +130,132 @@ class DistanceSensorAggregator:
         )
 
 
-def run(mavlink_url: str, settings: ZenohSettings, vehicle_id: str) -> int:
-    """Forward scans until Ctrl-C (blocking; one thread)."""
+def open_mavlink(url: str) -> Any:
+    """Open the pymavlink connection ``url``; a URL that cannot be opened raises ConfigError.
+
+    Raises
+    ------
+    ConfigError
+        Naming ``--mavlink``, the URL and why (bad port, unknown host, refused, serial
+        support missing).
+    """
     from pymavlink import mavutil
 
-    conn = mavutil.mavlink_connection(mavlink_url)
+    scheme, sep, address = url.partition(":")
+    if sep and scheme in _NET_SCHEMES:
+        # Checked here: pymavlink opens the socket before it parses the port, and leaks it.
+        host, _, port = address.rpartition(":")
+        if not host or not port.isdigit() or int(port) > 65535:
+            raise ConfigError(
+                f"--mavlink {url!r}: expected {scheme}:HOST:PORT with a port 0-65535 "
+                f"(e.g. {DEFAULT_MAVLINK_URL})"
+            )
+    try:
+        return mavutil.mavlink_connection(url)
+    except ImportError as exc:  # a serial device: pymavlink needs pyserial for it
+        raise ConfigError(
+            f"--mavlink {url!r}: not a udpin:/udpout:/tcp: URL, and serial ports need "
+            f"pyserial ({exc})"
+        ) from exc
+    except (OSError, ValueError) as exc:
+        raise ConfigError(
+            f"--mavlink {url!r}: cannot open (expected e.g. {DEFAULT_MAVLINK_URL}): {exc}"
+        ) from exc
+
+
+def run(mavlink_url: str, settings: ZenohSettings, vehicle_id: str) -> int:
+    """Forward scans until Ctrl-C (blocking; one thread).
+
+    Raises
+    ------
+    ConfigError
+        If the MAVLink URL cannot be opened or the Zenoh session cannot be opened.
+    """
+    conn = open_mavlink(mavlink_url)
     aggregator = DistanceSensorAggregator()
     yaw_rad = 0.0
-    with open_session(settings) as session, ScanPublisher(session, vehicle_id) as pub:
-        while True:
-            msg = conn.recv_match(
-                type=["OBSTACLE_DISTANCE", "DISTANCE_SENSOR", "ATTITUDE"],
-                blocking=True,
-                timeout=1.0,
+    try:
+        with open_session(settings) as session, ScanPublisher(session, vehicle_id) as pub:
+            print(
+                f"{PROG}: {mavlink_url} -> {scan_key(vehicle_id)} (Ctrl-C to stop)",
+                file=sys.stderr,
             )
-            if msg is None:
-                continue
-            kind = msg.get_type()
-            scan: Scan | None = None
-            if kind == "ATTITUDE":
-                yaw_rad = float(msg.yaw)
-            elif kind == "OBSTACLE_DISTANCE":
-                scan = obstacle_distance_to_scan(msg, yaw_rad=yaw_rad)
-            else:
-                scan = aggregator.update(msg, float(msg.time_boot_ms) * 1e-3)
-            if scan is not None:
-                try:
-                    pub.publish(scan)
-                except ValueError as exc:  # implausible reading: skip, keep bridging
-                    print(f"mavlink_bridge: skipped {kind}: {exc}", file=sys.stderr)
+            while True:
+                msg = conn.recv_match(
+                    type=["OBSTACLE_DISTANCE", "DISTANCE_SENSOR", "ATTITUDE"],
+                    blocking=True,
+                    timeout=1.0,
+                )
+                if msg is None:
+                    continue
+                kind = msg.get_type()
+                scan: Scan | None = None
+                if kind == "ATTITUDE":
+                    yaw_rad = float(msg.yaw)
+                elif kind == "OBSTACLE_DISTANCE":
+                    scan = obstacle_distance_to_scan(msg, yaw_rad=yaw_rad)
+                else:
+                    scan = aggregator.update(msg, float(msg.time_boot_ms) * 1e-3)
+                if scan is not None:
+                    try:
+                        pub.publish(scan)
+                    except ValueError as exc:  # implausible reading: skip, keep bridging
+                        print(f"{PROG}: skipped {kind}: {exc}", file=sys.stderr)
+    finally:
+        conn.close()
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The command line of ``coaa-mavlink-bridge``."""
+    p = argparse.ArgumentParser(
+        prog=PROG,
+        description=(
+            "Forward rangefinders wired to the flight controller (MAVLink OBSTACLE_DISTANCE "
+            "and DISTANCE_SENSOR) to Zenoh as scans on coaa/<vehicle>/sensor/scan."
+        ),
+        epilog=f"example: {PROG} --mavlink {DEFAULT_MAVLINK_URL} --vehicle {DEFAULT_VEHICLE}",
+    )
+    p.add_argument(
+        "--mavlink",
+        default=DEFAULT_MAVLINK_URL,
+        metavar="URL",
+        help=f"pymavlink connection string (default {DEFAULT_MAVLINK_URL})",
+    )
+    p.add_argument(
+        "--vehicle",
+        default=DEFAULT_VEHICLE,
+        metavar="ID",
+        help=f"vehicle id in the scan key, 1-64 of [A-Za-z0-9_-] (default {DEFAULT_VEHICLE})",
+    )
+    zenoh_where = p.add_mutually_exclusive_group()
+    zenoh_where.add_argument(
+        "--zenoh-config", type=Path, metavar="FILE", help="Zenoh JSON5 config file (router, TLS)"
+    )
+    zenoh_where.add_argument(
+        "--connect",
+        metavar="ENDPOINT",
+        help=f"loopback endpoint to connect to (default: rendezvous {DEFAULT_ENDPOINT})",
+    )
+    return p
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    p = argparse.ArgumentParser(description="Forward MAVLink rangefinders to Zenoh scans.")
-    p.add_argument("--mavlink", default="udpin:127.0.0.1:14540", help="pymavlink URL")
-    p.add_argument("--vehicle", default="uav1")
-    p.add_argument("--zenoh-config", type=Path)
-    p.add_argument("--connect", help=f"loopback endpoint (default: rendezvous {DEFAULT_ENDPOINT})")
-    args = p.parse_args(argv)
+    """Entry point of ``coaa-mavlink-bridge``; exit code 0, 2 (bad input) or 130 (Ctrl-C)."""
+    args = build_parser().parse_args(argv)
     try:
-        if args.zenoh_config:
+        vehicle = check_vehicle_id(args.vehicle)
+        if args.zenoh_config is not None:
+            load_config_file(args.zenoh_config)  # a bad file fails before any port is opened
             settings = ZenohSettings(config_file=args.zenoh_config)
         elif args.connect:
             settings = ZenohSettings(connect=(args.connect,))
         else:
             settings = ZenohSettings()
-        return run(args.mavlink, settings, args.vehicle)
+        return run(args.mavlink, settings, vehicle)
     except KeyboardInterrupt:
         return 130
     except (CoaaError, ValueError) as exc:
-        print(f"mavlink_bridge: {exc}", file=sys.stderr)
+        print(f"{PROG}: {exc}", file=sys.stderr)
         return 2
 
 

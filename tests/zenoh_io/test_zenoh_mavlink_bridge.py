@@ -3,10 +3,14 @@
 from __future__ import annotations
 
 import math
+from importlib.metadata import entry_points
+from pathlib import Path
 
 import numpy as np
+import pytest
 from pymavlink.dialects.v20 import common as mav
 
+from coaa_offboard.zenoh_io import mavlink_bridge
 from coaa_offboard.zenoh_io.codec import decode_scan, encode_scan
 from coaa_offboard.zenoh_io.mavlink_bridge import (
     MAV_FRAME_BODY_FRD,
@@ -92,3 +96,54 @@ def test_distance_sensors_gathered_into_eight_sectors() -> None:
 
 def test_vertical_distance_sensor_ignored() -> None:
     assert DistanceSensorAggregator().update(_ds(25, 300), now_s=0.0) is None
+
+
+# -- the coaa-mavlink-bridge command ---------------------------------------------------------
+def test_console_script_help(capsys: pytest.CaptureFixture[str]) -> None:
+    (ep,) = entry_points(group="console_scripts", name="coaa-mavlink-bridge")
+    entry = ep.load()
+    assert entry is mavlink_bridge.main
+    with pytest.raises(SystemExit) as exc:
+        entry(["--help"])
+    assert exc.value.code == 0
+    out = capsys.readouterr().out
+    assert out.startswith("usage: coaa-mavlink-bridge")
+    for option in ("--mavlink URL", "--vehicle ID", "--zenoh-config FILE", "--connect ENDPOINT"):
+        assert option in out
+
+
+@pytest.mark.parametrize(
+    ("argv", "message"),
+    [
+        (["--vehicle", "a/b"], "vehicle id 'a/b' is invalid"),
+        (["--connect", "tcp/0.0.0.0:7447"], "tcp/0.0.0.0:7447"),
+        (["--mavlink", "udpin:127.0.0.1:notaport"], "--mavlink 'udpin:127.0.0.1:notaport'"),
+    ],
+)
+def test_bad_arguments_exit_2_with_a_clear_message(
+    argv: list[str], message: str, capsys: pytest.CaptureFixture[str]
+) -> None:
+    assert mavlink_bridge.main(argv) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("coaa-mavlink-bridge: ") and message in err
+
+
+def test_missing_zenoh_config_fails_before_opening_mavlink(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    missing = tmp_path / "missing.json5"
+    assert (
+        mavlink_bridge.main(
+            ["--mavlink", "udpin:127.0.0.1:notaport", "--zenoh-config", str(missing)]
+        )
+        == 2
+    )
+    err = capsys.readouterr().err
+    assert f"{missing}: Zenoh config file not found" in err
+
+
+def test_zenoh_config_and_connect_are_exclusive(capsys: pytest.CaptureFixture[str]) -> None:
+    with pytest.raises(SystemExit) as exc:
+        mavlink_bridge.main(["--zenoh-config", "z.json5", "--connect", "tcp/127.0.0.1:7447"])
+    assert exc.value.code == 2
+    assert "not allowed with argument" in capsys.readouterr().err
