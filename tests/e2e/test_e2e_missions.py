@@ -71,15 +71,8 @@ def _check_flew_to_the_end(mission: Mission, flight: Flight) -> None:
     assert iv["p99_ms"] <= 3.0 * NOMINAL_MS
     # Truth: the airborne path never touched the world (SimStack's watcher and ours),
     # checked last so that a failure here says everything else held.
-    if s["collisions"] or report.collisions or report.min_clearance_m < report.radius_m:
-        # KNOWN DEFECT, tracked in issue 5's note: live flights (latency, a loaded CI
-        # machine) still graze obstacles that the offline simulator's flights of the same
-        # worlds clear; everything above held. Reported as XFAIL with the figures, not
-        # hidden: remove this branch when the live planner keeps its clearance.
-        pytest.xfail(
-            f"known defect: {max(s['collisions'], report.collisions)} contact(s), min clearance "
-            f"{report.min_clearance_m:.3f} m < radius {report.radius_m} m"
-        )
+    assert s["collisions"] == 0 and report.collisions == 0
+    assert report.min_clearance_m >= report.radius_m, report.min_clearance_m
 
 
 @pytest.mark.timeout(300)
