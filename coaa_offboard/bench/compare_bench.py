@@ -17,6 +17,7 @@ from typing import Any
 
 import numpy as np
 
+from coaa_offboard.app.warmup import warm_up_kernels
 from coaa_offboard.core.params import PlannerParams, Trigger
 from coaa_offboard.sim.engine import Algorithm, RunResult, SimConfig, run_mission
 from coaa_offboard.sim.worlds import factory_floor, palm_estate, random_map
@@ -46,6 +47,7 @@ def _ratio(a: float, b: float) -> float | None:
 
 
 def compare(seed: int, max_time_s: float) -> tuple[dict[str, Any], list[list[RunResult]]]:
+    warm_up_kernels()  # else the first flight's CPU includes compiling or loading A*
     base = PlannerParams()
     runs: list[list[RunResult]] = []
     maps: list[dict[str, Any]] = []
@@ -85,6 +87,7 @@ def compare(seed: int, max_time_s: float) -> tuple[dict[str, Any], list[list[Run
 
 def _sweep_one(job: tuple[str, int, float]) -> dict[str, Any]:
     kind, seed, max_time_s = job
+    warm_up_kernels()
     if kind == "palm_estate":
         world = palm_estate(seed)
     elif kind == "factory_floor":

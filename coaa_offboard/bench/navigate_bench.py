@@ -28,6 +28,7 @@ from typing import Any
 
 import numpy as np
 
+from coaa_offboard.app.warmup import warm_up_kernels
 from coaa_offboard.core.gridspec import GridSpec
 from coaa_offboard.core.movingai import (
     Scenario,
@@ -193,6 +194,7 @@ _WORKER_WORLD: World | None = None
 def _init_worker(map_path: Path, cell_m: float) -> None:
     global _WORKER_WORLD
     _WORKER_WORLD = walled_world(map_path, cell_m)
+    warm_up_kernels()
 
 
 def _fly_in_worker(job: tuple[Scenario, float, Algorithm]) -> dict[str, Any]:
@@ -228,6 +230,7 @@ def navigate(
     chosen = select_scenarios(scenarios, limit, every)
     if not chosen:
         raise ConfigError(f"{scen_path}: expected at least one scenario to fly, found none")
+    warm_up_kernels()  # else the first flight's CPU includes compiling or loading A*
     t0 = time.perf_counter()
     world = walled_world(map_path, cell_m)
     build_s = time.perf_counter() - t0

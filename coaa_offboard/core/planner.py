@@ -64,11 +64,14 @@ the vehicle stuck in factory doorways, 0.5 let continuous A* graze; 0.65 gave 18
 
 
 def inflation_for(vehicle_radius_m: float, resolution_m: float) -> float:
-    """The A* inflation for a vehicle: its radius plus one map cell [m].
+    """The A* inflation for a vehicle: its radius plus one map cell, and at least 0.5 m [m].
 
     One cell, not half: obstacles are known only to the cell, and with half a cell the
-    simulated vehicle grazed door frames (measured with ``coaa-bench compare``)."""
-    return vehicle_radius_m + resolution_m
+    simulated vehicle grazed door frames (measured with ``coaa-bench compare``). At least
+    0.5 m even on a finer map: braking keeps 0.8 x the inflation from known cells
+    (``_BRAKE_MARGIN``), and with 0.25 m cells (0.65 m inflation) that left the live factory
+    flight 3 cm of clearance beyond the vehicle's radius."""
+    return vehicle_radius_m + max(resolution_m, 0.5)
 
 
 def _unit(v: Vec) -> Vec:
