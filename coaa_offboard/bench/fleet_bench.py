@@ -26,6 +26,14 @@ apps with SIGINT (they hold and write ``summary.json``), then the workers, then 
 - **Setpoint interval**: from the ``command`` lines of each ``flight.jsonl`` inside the window
   (and ``summary.json``'s whole-flight p99). A *deadline miss* is an interval above 2x the
   nominal 50 ms.
+- **Host stalls**: a canary process (``python -m coaa_offboard.bench.fleet_bench _canary``,
+  :func:`_canary_main`; no coaa code, ``SCHED_FIFO`` when allowed) runs from before the
+  vehicles start to the end of the window, sleeping 1 ms in a loop and recording every
+  gap over 20 ms. Its clock is ``CLOCK_MONOTONIC``, which is what ``time.monotonic()``
+  reads on Linux: the ``t_s`` of the app's ``command`` lines (taken right after each send,
+  rounded to 0.1 ms) and the window's ends are on it already, so nothing is converted.
+  Each miss is classified by :func:`classify_misses`: ``host`` if it is within the
+  deadline once the canary's gap time inside it is taken out, else ``app``.
 - **Scan-to-setpoint latency**: the worker records ``time.monotonic()`` when it publishes each
   scan (the scan's payload ``timestamp_s`` is on the same clock, offset by the node's start).
   The app's log times are ``time.monotonic()`` too (one system-wide clock). The app's loop is
@@ -48,6 +56,7 @@ from __future__ import annotations
 import argparse
 import asyncio
 import contextlib
+import itertools
 import json
 import os
 import shutil
@@ -119,6 +128,179 @@ def _vehicle_mission(base: Path, vehicle: str, out: Path, return_leg: bool) -> P
         doc["waypoints"] = [*doc["waypoints"], {"north_m": 0.0, "east_m": 0.0}]
     out.write_text(yaml.safe_dump(doc, sort_keys=False), encoding="utf-8")
     return out
+
+
+# -------------------------------------------------------------- host-stall canary
+CANARY_SLEEP_S = 0.001
+CANARY_GAP_S = 0.020
+STALL_TOLERANCE_S = 0.005
+
+
+def _canary_main(argv: Sequence[str]) -> int:
+    """Sleep ~1 ms in a loop on ``CLOCK_MONOTONIC``; write every gap over the threshold.
+
+    The output is JSON lines, flushed as they happen: a ``start`` line (clock, scheduling
+    policy, parameters), one ``gap`` line per wake-up later than ``--threshold-ms`` after
+    the previous one (``start_s`` = the last wake-up before it, ``end_s`` = the first one
+    after it, so the stall lies inside), and an ``end`` line (samples, largest interval).
+    The loop runs no coaa code. At ``SCHED_FIFO`` it preempts every normal task, so a gap is
+    time in which the machine ran no task at all for it: the vCPU did not run, or the
+    kernel did not deliver its timer.
+    """
+    ap = argparse.ArgumentParser(prog="fleet_bench _canary")
+    ap.add_argument("--out", type=Path, required=True)
+    ap.add_argument("--threshold-ms", type=float, default=CANARY_GAP_S * 1000.0)
+    ap.add_argument("--sleep-ms", type=float, default=CANARY_SLEEP_S * 1000.0)
+    ap.add_argument("--max-s", type=float, required=True)
+    ap.add_argument("--no-fifo", action="store_true", help="stay at the normal policy")
+    args = ap.parse_args(argv)
+    stop = False
+
+    def on_signal(signum: int, frame: FrameType | None) -> None:
+        nonlocal stop
+        stop = True
+
+    signal.signal(signal.SIGINT, on_signal)
+    signal.signal(signal.SIGTERM, on_signal)
+    policy = "SCHED_OTHER"
+    if not args.no_fifo:
+        with contextlib.suppress(OSError):
+            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(1))
+            policy = "SCHED_FIFO 1"
+    clock = time.CLOCK_MONOTONIC  # what time.monotonic() reads on Linux
+    sleep_s, threshold_s = args.sleep_ms / 1000.0, args.threshold_ms / 1000.0
+    parent = os.getppid()
+    samples, largest = 0, 0.0
+    with args.out.open("w", encoding="utf-8") as f:
+
+        def put(line: dict[str, Any]) -> None:
+            f.write(json.dumps(line) + "\n")
+            f.flush()
+
+        prev = time.clock_gettime(clock)
+        t_end = prev + args.max_s
+        put(
+            {
+                "type": "start",
+                "t_s": prev,
+                "clock": "CLOCK_MONOTONIC",
+                "policy": policy,
+                "sleep_s": sleep_s,
+                "threshold_s": threshold_s,
+            }
+        )
+        while not stop:
+            time.sleep(sleep_s)
+            now = time.clock_gettime(clock)
+            samples += 1
+            gap = now - prev
+            largest = max(largest, gap)
+            if gap > threshold_s:
+                put({"type": "gap", "start_s": prev, "end_s": now})
+            prev = now
+            if samples % 250 == 0 and (os.getppid() != parent or now > t_end):
+                break
+        put({"type": "end", "t_s": prev, "samples": samples, "max_interval_s": largest})
+    return 0
+
+
+@dataclass
+class Canary:
+    """A running :func:`_canary_main` child (own process group) and its output file."""
+
+    proc: subprocess.Popen[bytes]
+    out: Path
+    cpu0: float | None = None
+    cpu1: float | None = None
+
+    @classmethod
+    def start(cls, out: Path, max_s: float, ready_timeout_s: float = 10.0) -> Canary:
+        """Start the canary and wait until it samples; RuntimeError if it does not."""
+        cmd = [sys.executable, "-m", "coaa_offboard.bench.fleet_bench", "_canary"]
+        proc = _spawn([*cmd, "--out", str(out), "--max-s", f"{max_s:.0f}"], out.with_suffix(".log"))
+        canary = cls(proc, out)
+        t_end = time.monotonic() + ready_timeout_s
+        while not (out.is_file() and out.stat().st_size > 0):
+            if proc.poll() is not None or time.monotonic() > t_end:
+                canary.stop()
+                raise RuntimeError(f"host-stall canary did not start (exit {proc.returncode})")
+            time.sleep(0.01)
+        return canary
+
+    def sample_cpu(self) -> float | None:
+        return proc_cpu_s(self.proc.pid)
+
+    def stop(self) -> None:
+        _signal(self.proc, signal.SIGTERM)
+        _reap(self.proc, 5.0)
+
+    def read(self) -> dict[str, Any]:
+        """``start`` line fields, ``end`` line fields and ``gaps`` as (start, end) [s]."""
+        out: dict[str, Any] = {"gaps": []}
+        for rec in _read_log(self.out):
+            if rec.get("type") == "gap":
+                out["gaps"].append((float(rec["start_s"]), float(rec["end_s"])))
+            elif rec.get("type") in ("start", "end"):
+                out[str(rec.pop("type"))] = rec
+        return out
+
+
+def _merged(spans: Sequence[tuple[float, float]], pad_s: float) -> list[tuple[float, float]]:
+    """``spans`` widened by ``pad_s`` on both sides, sorted and merged where they meet."""
+    out: list[tuple[float, float]] = []
+    for a, b in sorted((a - pad_s, b + pad_s) for a, b in spans):
+        if out and a <= out[-1][1]:
+            out[-1] = (out[-1][0], max(out[-1][1], b))
+        else:
+            out.append((a, b))
+    return out
+
+
+def _covered_s(a: float, b: float, merged: Sequence[tuple[float, float]]) -> float:
+    """Length of (a, b) inside the union of the disjoint sorted spans ``merged`` [s]."""
+    return sum(max(0.0, min(b, e) - max(a, s)) for s, e in merged)
+
+
+def classify_misses(
+    misses: Sequence[tuple[float, float]],
+    gaps: Sequence[tuple[float, float]],
+    deadline_s: float,
+    tolerance_s: float = STALL_TOLERANCE_S,
+) -> list[tuple[str, float]]:
+    """Each deadline miss's cause and the host-stall time inside it.
+
+    A miss is the interval (a, b) between two setpoints, b - a > ``deadline_s``; a gap is
+    the canary's (start, end). Both on ``CLOCK_MONOTONIC`` [s]. Each gap is widened by
+    ``tolerance_s`` on both sides (timestamp rounding, the canary's 1 ms sleep, the wake-up
+    right after a stall), and the widened gaps are merged. ``stalled`` = the length of
+    (a, b) inside them. The miss is ``"host"`` if ``(b - a) - stalled <= deadline_s``: with
+    the host's stall taken out it would have met the deadline. Otherwise it is ``"app"``,
+    even if it touches a gap: time not explained by the stall (the app, or the load of the
+    fleet itself). Returns ``(cause, stalled_s)`` per miss, in order.
+    """
+    merged = _merged(gaps, tolerance_s)
+    out: list[tuple[str, float]] = []
+    for a, b in misses:
+        stalled = _covered_s(a, b, merged)
+        out.append(("host" if (b - a) - stalled <= deadline_s else "app", stalled))
+    return out
+
+
+def canary_figures(
+    gaps: Sequence[tuple[float, float]], window: tuple[float, float]
+) -> dict[str, Any]:
+    """Count, max and share of the window of the canary gaps that overlap ``window``."""
+    t0, t1 = window
+    inside = [(a, b) for a, b in gaps if a < t1 and b > t0]
+    stalled = _covered_s(t0, t1, _merged(inside, 0.0))
+    lengths = [(b - a) * 1000.0 for a, b in inside]
+    return {
+        "gaps": len(inside),
+        "max_ms": round(max(lengths), 1) if lengths else None,
+        "p50_ms": _pct(lengths, 50),
+        "stalled_ms": round(stalled * 1000.0, 1),
+        "stalled_pct": round(100.0 * stalled / (t1 - t0), 2) if t1 > t0 else None,
+    }
 
 
 # ---------------------------------------------------------------------- sim worker
@@ -348,14 +530,33 @@ def scan_to_setpoint_ms(
 
 
 def _vehicle_figures(
-    v: _Vehicle, window: tuple[float, float], transit_s: float, nominal_ms: float
+    v: _Vehicle,
+    window: tuple[float, float],
+    transit_s: float,
+    nominal_ms: float,
+    gaps: Sequence[tuple[float, float]] | None,
 ) -> tuple[dict[str, Any], list[float]]:
-    """One vehicle's figures, and its scan-to-setpoint latencies [ms]."""
+    """One vehicle's figures, and its scan-to-setpoint latencies [ms].
+
+    ``gaps``: the host-stall canary's gaps (None: no canary, misses are not classified).
+    """
     log = _read_log(v.dir / "log" / "flight.jsonl")
     cmd = [float(r["t_s"]) for r in log if r.get("type") == "command"]
     plan = [float(r["t_s"]) for r in log if r.get("type") == "planner"]
     in_win = [t for t in cmd if window[0] <= t <= window[1]]
     iv = np.diff(np.asarray(in_win)) * 1000.0 if len(in_win) >= 2 else np.zeros(0)
+    deadline_s = MISS_FACTOR * nominal_ms / 1000.0
+    miss_iv = [(a, b) for a, b in itertools.pairwise(in_win) if b - a > deadline_s]
+    causes = classify_misses(miss_iv, gaps, deadline_s) if gaps is not None else None
+    misses = [
+        {
+            "start_s": round(a, 4),
+            "interval_ms": round((b - a) * 1000.0, 1),
+            "stalled_ms": None if causes is None else round(causes[k][1] * 1000.0, 1),
+            "cause": None if causes is None else causes[k][0],
+        }
+        for k, (a, b) in enumerate(miss_iv)
+    ]
     published: list[float] = []
     pub_file = v.dir / "scans.json"
     if pub_file.is_file():
@@ -390,7 +591,10 @@ def _vehicle_figures(
             "interval_p50_ms": _pct(iv.tolist(), 50),
             "interval_p99_ms": _pct(iv.tolist(), 99),
             "interval_max_ms": round(float(iv.max()), 2) if iv.size else None,
-            "deadline_misses": int(np.sum(iv > MISS_FACTOR * nominal_ms)),
+            "deadline_misses": len(miss_iv),
+            "misses_host": None if causes is None else sum(c == "host" for c, _ in causes),
+            "misses_app": None if causes is None else sum(c == "app" for c, _ in causes),
+            "misses": misses,
         },
         "latency_ms": {
             "p50": _pct(lat, 50),
@@ -423,6 +627,32 @@ def _router() -> Iterator[tuple[Any, str]]:
         yield session, endpoint
 
 
+def _canary_report(
+    canary: Canary | None, error: str | None, window: tuple[float, float]
+) -> dict[str, Any]:
+    """The ``host_stalls`` figures of one window: the canary's gaps, policy and CPU."""
+    if canary is None:
+        return {"error": error or "not started"}
+    got = canary.read()
+    start, end = got.get("start", {}), got.get("end", {})
+    if not start or not end or start["t_s"] > window[0] or end["t_s"] < window[1]:
+        return {"error": "the canary did not cover the whole window"}
+    span = window[1] - window[0]
+    cpu = None
+    if canary.cpu0 is not None and canary.cpu1 is not None and span > 0:
+        cpu = round(100.0 * (canary.cpu1 - canary.cpu0) / span, 1)
+    return {
+        "error": None,
+        "policy": start.get("policy"),
+        "clock": start.get("clock"),
+        "sleep_ms": round(1000.0 * float(start.get("sleep_s", 0.0)), 2),
+        "threshold_ms": round(1000.0 * float(start.get("threshold_s", 0.0)), 2),
+        "tolerance_ms": STALL_TOLERANCE_S * 1000.0,
+        "cpu_pct": cpu,
+        **canary_figures(got["gaps"], window),
+    }
+
+
 def run_fleet(
     n: int,
     *,
@@ -440,9 +670,15 @@ def run_fleet(
     nominal_ms = 1000.0 / NOMINAL_RATE_HZ
     vehicles: list[_Vehicle] = []
     max_s = boot_timeout_s + duration_s + 60.0
+    canary: Canary | None = None
+    canary_error: str | None = None
     with _router() as (_router_session, endpoint):
         zconf = _client_config(workdir / "zenoh-client.json5", endpoint)
         try:
+            try:
+                canary = Canary.start(workdir / "canary.jsonl", max_s)
+            except RuntimeError as exc:
+                canary_error = str(exc)  # the bench goes on; misses stay unclassified
             for k in range(n):
                 name = f"uav{k}"
                 vdir = workdir / name
@@ -479,6 +715,8 @@ def run_fleet(
                 time.sleep(0.25)
             t0 = time.monotonic()
             bench0, busy0 = os.times(), machine_cpu_s()
+            if canary is not None:
+                canary.cpu0 = canary.sample_cpu()
             for v in vehicles:
                 for role, p in (("app", v.app), ("sim", v.sim)):
                     c = proc_cpu_s(p.pid) if p is not None else None
@@ -491,12 +729,17 @@ def run_fleet(
             t1 = time.monotonic()
             flying_at_end = sum(1 for v in vehicles if v.app is not None and v.app.poll() is None)
             bench1, busy1 = os.times(), machine_cpu_s()
+            if canary is not None:
+                canary.cpu1 = canary.sample_cpu()
+                canary.stop()  # the window is over; the shutdown below is not measured
             for v in vehicles:
                 for role, p in (("app", v.app), ("sim", v.sim)):
                     c = proc_cpu_s(p.pid) if p is not None else None
                     if c is not None:
                         v.cpu1[role] = c
         finally:
+            if canary is not None:
+                canary.stop()
             # The apps first (one SIGINT each: they hold while their mock still runs and
             # write summary.json), then the workers.
             for v in vehicles:
@@ -509,10 +752,12 @@ def run_fleet(
                 _reap(v.sim, 10.0)
     span = t1 - t0
     window = (t0, t1)
+    stall = _canary_report(canary, canary_error, window)
+    gaps = canary.read()["gaps"] if canary is not None and stall.get("error") is None else None
     per: list[dict[str, Any]] = []
     lat_all: list[float] = []  # pooled over the vehicles
     for v in vehicles:
-        figures, lat = _vehicle_figures(v, window, transit_s, nominal_ms)
+        figures, lat = _vehicle_figures(v, window, transit_s, nominal_ms, gaps)
         per.append(figures)
         lat_all.extend(lat)
     cpu_v = [p["cpu_pct"]["vehicle"] for p in per if p["cpu_pct"]["vehicle"] is not None]
@@ -526,6 +771,9 @@ def run_fleet(
         if p["summary"]["setpoint_interval"].get("p99_ms") is not None
     ]
     misses = sum(p["window"]["deadline_misses"] for p in per)
+    host = sum(p["window"]["misses_host"] for p in per) if gaps is not None else None
+    app = sum(p["window"]["misses_app"] for p in per) if gaps is not None else None
+    complete = flying_at_end == n and span >= 0.9 * duration_s
     flying = sum(1 for p in per if p["reached_follow"])
     aborted = [p["summary"]["exit_reason"] for p in per if p["app_exit_code"] not in (0, 130)]
     return {
@@ -554,8 +802,15 @@ def run_fleet(
         "miss_rate_pct": round(
             100.0 * misses / max(1, sum(p["window"]["setpoints"] for p in per)), 3
         ),
+        "misses_host": host,
+        "misses_app": app,
         "vehicles_missing_deadline": sum(1 for p in per if p["window"]["deadline_misses"]),
-        "ok": misses == 0 and flying_at_end == n and span >= 0.9 * duration_s,
+        "vehicles_missing_deadline_app": (
+            sum(1 for p in per if p["window"]["misses_app"]) if gaps is not None else None
+        ),
+        "host_stalls": stall,
+        "ok": misses == 0 and complete,
+        "ok_app": None if app is None else app == 0 and complete,
         "aborted": aborted,
         "per_vehicle": per,
     }
@@ -701,13 +956,15 @@ def run(args: argparse.Namespace) -> int:
             shutil.rmtree(workdir, ignore_errors=True)
     ok = [r["vehicles"] for r in out["runs"] if r["ok"]]
     out["largest_n_without_misses"] = max(ok) if ok else None
+    ok_app = [r["vehicles"] for r in out["runs"] if r["ok_app"]]
+    classified = all(r["ok_app"] is not None for r in out["runs"])
+    out["largest_n_without_app_misses"] = max(ok_app) if ok_app and classified else None
     out["machine"]["loadavg_after"] = list(os.getloadavg())
+    _print_table(out, sys.stderr if args.json else sys.stdout)
     if args.json:
         print(json.dumps(out, indent=2))
-    else:
-        print(f"largest N without deadline misses: {out['largest_n_without_misses']}")
-        if not own_dir:
-            print(f"logs: {workdir}")
+    elif not own_dir:
+        print(f"logs: {workdir}")
     return 0
 
 
@@ -732,9 +989,49 @@ def _print_run(r: dict[str, Any], file: TextIO) -> None:
         f"{r['machine_busy_others_pct']}%)  scan->setpoint p50 {lat['p50']} ms p99 "
         f"{lat['p99']} ms  setpoint p99 {sp['window_max']} ms (summary {sp['summary_max']})"
         f"  misses {r['deadline_misses']} ({r['miss_rate_pct']}%, "
-        f"{r['vehicles_missing_deadline']} vehicles)  flying at end "
+        f"{r['vehicles_missing_deadline']} vehicles; host {r['misses_host']}, app "
+        f"{r['misses_app']})  host stalls {_stall_text(r['host_stalls'])}  flying at end "
         f"{r['vehicles_flying_at_window_end']}/{r['vehicles']}"
         + (f"  aborted: {', '.join(map(str, r['aborted']))}" if r["aborted"] else ""),
+        file=file,
+        flush=True,
+    )
+
+
+def _stall_text(st: dict[str, Any]) -> str:
+    if st.get("error"):
+        return f"unknown ({st['error']})"
+    return (
+        f"{st['gaps']} gaps > {st['threshold_ms']:.0f} ms (max {st['max_ms']} ms, "
+        f"{st['stalled_pct']}% of the window)"
+    )
+
+
+def _print_table(out: dict[str, Any], file: TextIO) -> None:
+    """Per N: deadline misses total / host / app, and the canary's gaps."""
+    print(
+        f"deadline misses (interval > {out['deadline_miss_ms']:.0f} ms) by cause; host = "
+        "within the deadline once the canary's stall time in it is taken out",
+        file=file,
+    )
+    print("   N  misses  host   app  canary gaps  max gap ms  stalled %  policy", file=file)
+    for r in out["runs"]:
+        st = r["host_stalls"]
+        if st.get("error"):
+            tail = f"  canary: {st['error']}"
+        else:
+            tail = (
+                f"  {st['gaps']:>11}  {st['max_ms'] if st['max_ms'] is not None else '-':>10}"
+                f"  {st['stalled_pct']:>9}  {st['policy']}"
+            )
+        host = "-" if r["misses_host"] is None else r["misses_host"]
+        app = "-" if r["misses_app"] is None else r["misses_app"]
+        print(
+            f"{r['vehicles']:>4}  {r['deadline_misses']:>6}  {host:>4}  {app:>4}" + tail, file=file
+        )
+    print(f"largest N without deadline misses: {out['largest_n_without_misses']}", file=file)
+    print(
+        f"largest N without app-caused misses: {out['largest_n_without_app_misses']}",
         file=file,
         flush=True,
     )
@@ -745,6 +1042,8 @@ if __name__ == "__main__":
         raise SystemExit(_worker_main(sys.argv[2:]))
     if len(sys.argv) > 1 and sys.argv[1] == "_warm":
         raise SystemExit(_warm_main(sys.argv[2:]))
+    if len(sys.argv) > 1 and sys.argv[1] == "_canary":
+        raise SystemExit(_canary_main(sys.argv[2:]))
     _p = argparse.ArgumentParser(prog="fleet_bench")
     add_arguments(_p)
     raise SystemExit(run(_p.parse_args()))

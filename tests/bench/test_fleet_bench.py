@@ -10,9 +10,12 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import time
 from pathlib import Path
 
 import pytest
+from hypothesis import given
+from hypothesis import strategies as st
 
 from coaa_offboard.bench import fleet_bench
 
@@ -51,6 +54,102 @@ def test_scan_to_setpoint_matches_the_pipelined_tick() -> None:
     assert lat == pytest.approx([100.1 - 20.0, 150.1 - 80.0])
 
 
+DEADLINE_S = 0.1
+
+
+def test_a_miss_explained_by_a_stall_is_the_host_s() -> None:
+    # Gap 1.020-1.100 s (80 ms, +5 ms each side): 90 ms of the 130 ms interval are stalled.
+    ((cause, stalled),) = fleet_bench.classify_misses([(1.000, 1.130)], [(1.02, 1.10)], DEADLINE_S)
+    assert cause == "host" and stalled == pytest.approx(0.090)
+
+
+def test_a_miss_without_a_stall_is_the_app_s() -> None:
+    got = fleet_bench.classify_misses([(2.0, 2.15)], [(1.02, 1.10), (2.5, 2.6)], DEADLINE_S)
+    assert got == [("app", 0.0)]
+
+
+def test_a_miss_that_only_touches_a_short_stall_is_still_the_app_s() -> None:
+    # 250 ms interval with a 30 ms gap inside: 250 - 40 = 210 ms > 100 ms without the stall.
+    ((cause, stalled),) = fleet_bench.classify_misses([(3.0, 3.25)], [(3.1, 3.13)], DEADLINE_S)
+    assert cause == "app" and stalled == pytest.approx(0.040)
+
+
+def test_the_tolerance_reaches_just_past_a_gap_and_no_further() -> None:
+    gaps = [(1.0, 1.09)]  # widened: 0.995-1.095
+    # 150 ms starting 1 ms before the widened end: 1 ms stalled, 149 ms left -> app.
+    # 105 ms ending 2 ms after the widened start: 2 ms stalled, 103 ms left -> app.
+    # 105 ms ending 6 ms after it: 6 ms stalled, 99 ms left -> host.
+    misses = [(1.094, 1.244), (0.892, 0.997), (0.896, 1.001)]
+    got = fleet_bench.classify_misses(misses, gaps, DEADLINE_S)
+    assert [c for c, _ in got] == ["app", "app", "host"]
+    assert [s for _, s in got] == pytest.approx([0.001, 0.002, 0.006])
+    # A miss that ends before the widened gap starts is not touched at all.
+    assert fleet_bench.classify_misses([(0.8, 0.99)], gaps, DEADLINE_S) == [("app", 0.0)]
+
+
+def test_overlapping_gaps_are_not_counted_twice() -> None:
+    # Two gaps whose widened spans overlap (1.00-1.06 and 1.05-1.10): one 1.00-1.10 stall,
+    # 100 ms of the 210 ms interval: 110 ms left -> app. Counted twice it would be host.
+    got = fleet_bench.classify_misses([(0.95, 1.16)], [(1.005, 1.055), (1.055, 1.095)], DEADLINE_S)
+    assert got[0][0] == "app" and got[0][1] == pytest.approx(0.100)
+
+
+@given(
+    misses=st.lists(
+        st.tuples(st.floats(0.0, 10.0), st.floats(0.101, 0.5)).map(lambda t: (t[0], t[0] + t[1])),
+        max_size=20,
+    ),
+    gaps=st.lists(
+        st.tuples(st.floats(0.0, 10.0), st.floats(0.0, 0.2)).map(lambda t: (t[0], t[0] + t[1])),
+        max_size=20,
+    ),
+    extra=st.tuples(st.floats(0.0, 10.0), st.floats(0.0, 0.2)).map(lambda t: (t[0], t[0] + t[1])),
+)
+def test_more_stall_never_turns_a_host_miss_into_an_app_miss(
+    misses: list[tuple[float, float]],
+    gaps: list[tuple[float, float]],
+    extra: tuple[float, float],
+) -> None:
+    before = fleet_bench.classify_misses(misses, gaps, DEADLINE_S)
+    after = fleet_bench.classify_misses(misses, [*gaps, extra], DEADLINE_S)
+    assert len(before) == len(after) == len(misses)
+    for (a, b), (c0, s0), (c1, s1) in zip(misses, before, after, strict=True):
+        assert 0.0 <= s0 <= s1 + 1e-12 and s1 <= (b - a) + 1e-12
+        assert not (c0 == "host" and c1 == "app")
+    assert all(c == "app" for c, _ in fleet_bench.classify_misses(misses, [], DEADLINE_S))
+
+
+def test_canary_figures_count_only_gaps_in_the_window() -> None:
+    gaps = [(0.5, 0.6), (0.99, 1.03), (2.0, 2.05), (2.04, 2.1), (4.95, 5.2), (6.0, 6.1)]
+    got = fleet_bench.canary_figures(gaps, (1.0, 5.0))
+    assert got["gaps"] == 4 and got["max_ms"] == pytest.approx(250.0)
+    # 30 + 100 (the two overlapping gaps merged) + 50 ms inside the 4 s window.
+    assert got["stalled_ms"] == pytest.approx(180.0) and got["stalled_pct"] == pytest.approx(4.5)
+    assert fleet_bench.canary_figures([], (1.0, 5.0))["max_ms"] is None
+
+
+def test_canary_process_starts_samples_and_stops(tmp_path: Path) -> None:
+    out = tmp_path / "canary.jsonl"
+    canary = fleet_bench.Canary.start(out, max_s=30.0)
+    try:
+        assert canary.proc.poll() is None and _alive(canary.proc.pid)
+        time.sleep(0.3)
+        t_mid = time.monotonic()
+    finally:
+        canary.stop()
+    assert canary.proc.returncode == 0  # SIGTERM ends the loop; the end line is written
+    got = canary.read()
+    start, end = got["start"], got["end"]
+    assert start["clock"] == "CLOCK_MONOTONIC" and start["threshold_s"] == pytest.approx(0.02)
+    # Its clock is this process's time.monotonic(): the start lies before, the end after.
+    assert start["t_s"] < t_mid < end["t_s"]
+    assert end["samples"] > 50  # ~1 ms sleeps over 0.3 s, even on a loaded machine
+    for a, b in got["gaps"]:
+        assert start["t_s"] <= a < b <= end["t_s"] and b - a > start["threshold_s"]
+    assert not _alive(canary.proc.pid)
+    assert _children_of(os.getpid()) == []
+
+
 def test_fleet_one_vehicle(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     parser = argparse.ArgumentParser()
     fleet_bench.add_arguments(parser)
@@ -64,6 +163,7 @@ def test_fleet_one_vehicle(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -
     out = json.loads(capsys.readouterr().out)
 
     assert set(out) >= {"machine", "scan_bench", "runs", "largest_n_without_misses"}
+    assert "largest_n_without_app_misses" in out
     sb = out["scan_bench"]
     assert sb["bytes"] == 1524 and sb["latency_us"]["count"] > 0
     assert sb["throughput"]["received"] > 0
@@ -72,8 +172,15 @@ def test_fleet_one_vehicle(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -
     assert run["window_s"] > 4.0
     for key in ("cpu_per_vehicle_pct", "latency_ms", "setpoint_interval_p99_ms"):
         assert key in run
+    stalls = run["host_stalls"]
+    assert stalls["error"] is None and stalls["clock"] == "CLOCK_MONOTONIC"
+    assert stalls["gaps"] >= 0 and stalls["cpu_pct"] is not None
+    assert run["misses_host"] + run["misses_app"] == run["deadline_misses"]
+    assert run["ok_app"] == (run["misses_app"] == 0)
     (v,) = run["per_vehicle"]
     assert v["setpoints"] > 0 and v["window"]["setpoints"] > 0
+    assert len(v["window"]["misses"]) == v["window"]["deadline_misses"]
+    assert all(m["cause"] in ("host", "app") for m in v["window"]["misses"])
     assert v["latency_ms"]["count"] > 0
     assert v["cpu_pct"]["vehicle"] is not None and v["cpu_pct"]["vehicle"] > 0
     assert v["summary"]["setpoint_interval"]["count"] > 0
