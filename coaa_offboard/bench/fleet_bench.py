@@ -26,14 +26,18 @@ apps with SIGINT (they hold and write ``summary.json``), then the workers, then 
 - **Setpoint interval**: from the ``command`` lines of each ``flight.jsonl`` inside the window
   (and ``summary.json``'s whole-flight p99). A *deadline miss* is an interval above 2x the
   nominal 50 ms.
-- **Host stalls**: a canary process (``python -m coaa_offboard.bench.fleet_bench _canary``,
-  :func:`_canary_main`; no coaa code, ``SCHED_FIFO`` when allowed) runs from before the
-  vehicles start to the end of the window, sleeping 1 ms in a loop and recording every
-  gap over 20 ms. Its clock is ``CLOCK_MONOTONIC``, which is what ``time.monotonic()``
-  reads on Linux: the ``t_s`` of the app's ``command`` lines (taken right after each send,
-  rounded to 0.1 ms) and the window's ends are on it already, so nothing is converted.
-  Each miss is classified by :func:`classify_misses`: ``host`` if it is within the
-  deadline once the canary's gap time inside it is taken out, else ``app``.
+- **Host stalls**: one canary process per CPU (``python -m coaa_offboard.bench.fleet_bench
+  _canary --cpu K``, :func:`_canary_main`; no coaa code, pinned to CPU ``K`` with
+  ``sched_setaffinity``, ``SCHED_FIFO`` when allowed) runs from before the vehicles start
+  to the end of the window, sleeping 1 ms in a loop and recording every gap over 20 ms.
+  A stall of one vCPU shows up on that CPU's canary only. The clock is
+  ``CLOCK_MONOTONIC``, which is what ``time.monotonic()`` reads on Linux: the ``t_s`` of
+  the app's ``command`` lines (taken right after each send, rounded to 0.1 ms) and the
+  window's ends are on it already, so nothing is converted. Each miss is classified by
+  :func:`classify_misses_by_cpu`: ``host`` if it is within the deadline once the time
+  stalled on *any* CPU (the union of all canaries' gaps) inside it is taken out, else
+  ``app``. The same rule with only the time when *every* CPU was stalled (what one
+  unpinned canary sees) is reported next to it as ``cause_all_cpus``.
 - **Scan-to-setpoint latency**: the worker records ``time.monotonic()`` when it publishes each
   scan (the scan's payload ``timestamp_s`` is on the same clock, offset by the node's start).
   The app's log times are ``time.monotonic()`` too (one system-wide clock). The app's loop is
@@ -66,7 +70,7 @@ import sys
 import tempfile
 import threading
 import time
-from collections.abc import Iterator, Sequence
+from collections.abc import Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from types import FrameType
@@ -142,10 +146,12 @@ def _canary_main(argv: Sequence[str]) -> int:
     The output is JSON lines, flushed as they happen: a ``start`` line (clock, scheduling
     policy, parameters), one ``gap`` line per wake-up later than ``--threshold-ms`` after
     the previous one (``start_s`` = the last wake-up before it, ``end_s`` = the first one
-    after it, so the stall lies inside), and an ``end`` line (samples, largest interval).
+    after it, so the stall lies inside), and an ``end`` line (samples, largest interval,
+    the CPUs it was seen on, sampled every 250 wake-ups). ``--cpu K`` pins it to CPU ``K``
+    first, so that a stall of that vCPU alone shows up as a gap.
     The loop runs no coaa code. At ``SCHED_FIFO`` it preempts every normal task, so a gap is
-    time in which the machine ran no task at all for it: the vCPU did not run, or the
-    kernel did not deliver its timer.
+    time in which its CPU (pinned) or every CPU (not pinned) ran no normal task: the vCPU
+    did not run, or the kernel did not deliver its timer or ran its own work first.
     """
     ap = argparse.ArgumentParser(prog="fleet_bench _canary")
     ap.add_argument("--out", type=Path, required=True)
@@ -153,8 +159,15 @@ def _canary_main(argv: Sequence[str]) -> int:
     ap.add_argument("--sleep-ms", type=float, default=CANARY_SLEEP_S * 1000.0)
     ap.add_argument("--max-s", type=float, required=True)
     ap.add_argument("--no-fifo", action="store_true", help="stay at the normal policy")
+    ap.add_argument("--cpu", type=int, default=None, help="pin to this CPU (sched_setaffinity)")
     args = ap.parse_args(argv)
     stop = False
+    if args.cpu is not None:
+        try:
+            os.sched_setaffinity(0, {args.cpu})
+        except OSError as exc:
+            print(f"fleet_bench _canary: --cpu {args.cpu}: cannot pin: {exc}", file=sys.stderr)
+            return 2
 
     def on_signal(signum: int, frame: FrameType | None) -> None:
         nonlocal stop
@@ -171,6 +184,7 @@ def _canary_main(argv: Sequence[str]) -> int:
     sleep_s, threshold_s = args.sleep_ms / 1000.0, args.threshold_ms / 1000.0
     parent = os.getppid()
     samples, largest = 0, 0.0
+    ran_on = {_current_cpu()}
     with args.out.open("w", encoding="utf-8") as f:
 
         def put(line: dict[str, Any]) -> None:
@@ -185,6 +199,8 @@ def _canary_main(argv: Sequence[str]) -> int:
                 "t_s": prev,
                 "clock": "CLOCK_MONOTONIC",
                 "policy": policy,
+                "cpu": args.cpu,
+                "affinity": sorted(os.sched_getaffinity(0)),
                 "sleep_s": sleep_s,
                 "threshold_s": threshold_s,
             }
@@ -198,10 +214,30 @@ def _canary_main(argv: Sequence[str]) -> int:
             if gap > threshold_s:
                 put({"type": "gap", "start_s": prev, "end_s": now})
             prev = now
-            if samples % 250 == 0 and (os.getppid() != parent or now > t_end):
-                break
-        put({"type": "end", "t_s": prev, "samples": samples, "max_interval_s": largest})
+            if samples % 250 == 0:
+                ran_on.add(_current_cpu())
+                if os.getppid() != parent or now > t_end:
+                    break
+        ran_on.add(_current_cpu())
+        put(
+            {
+                "type": "end",
+                "t_s": prev,
+                "samples": samples,
+                "max_interval_s": largest,
+                "ran_on_cpus": sorted(c for c in ran_on if c is not None),
+            }
+        )
     return 0
+
+
+def _current_cpu() -> int | None:
+    """The CPU this thread last ran on (field 39 of ``/proc/thread-self/stat``)."""
+    try:
+        text = Path("/proc/thread-self/stat").read_text()
+    except OSError:
+        return None
+    return int(text[text.rindex(")") + 2 :].split()[36])
 
 
 @dataclass
@@ -210,20 +246,35 @@ class Canary:
 
     proc: subprocess.Popen[bytes]
     out: Path
+    cpu: int | None = None  # the CPU it is pinned to; None: not pinned
     cpu0: float | None = None
     cpu1: float | None = None
 
     @classmethod
-    def start(cls, out: Path, max_s: float, ready_timeout_s: float = 10.0) -> Canary:
-        """Start the canary and wait until it samples; RuntimeError if it does not."""
+    def start(
+        cls, out: Path, max_s: float, cpu: int | None = None, ready_timeout_s: float = 10.0
+    ) -> Canary:
+        """Start the canary (pinned to ``cpu`` if given) and wait until it samples.
+
+        RuntimeError if it does not start, with the last line of its log.
+        """
         cmd = [sys.executable, "-m", "coaa_offboard.bench.fleet_bench", "_canary"]
-        proc = _spawn([*cmd, "--out", str(out), "--max-s", f"{max_s:.0f}"], out.with_suffix(".log"))
-        canary = cls(proc, out)
+        cmd += ["--out", str(out), "--max-s", f"{max_s:.0f}"]
+        if cpu is not None:
+            cmd += ["--cpu", str(cpu)]
+        log = out.with_suffix(".log")
+        proc = _spawn(cmd, log)
+        canary = cls(proc, out, cpu)
         t_end = time.monotonic() + ready_timeout_s
         while not (out.is_file() and out.stat().st_size > 0):
             if proc.poll() is not None or time.monotonic() > t_end:
                 canary.stop()
-                raise RuntimeError(f"host-stall canary did not start (exit {proc.returncode})")
+                tail = log.read_text(errors="replace").strip().splitlines()[-1:]
+                where = "" if cpu is None else f" on CPU {cpu}"
+                raise RuntimeError(
+                    f"host-stall canary{where} did not start (exit {proc.returncode})"
+                    + (f": {tail[0]}" if tail else "")
+                )
             time.sleep(0.01)
         return canary
 
@@ -245,6 +296,22 @@ class Canary:
         return out
 
 
+def start_canaries(workdir: Path, max_s: float, cpus: Sequence[int]) -> list[Canary]:
+    """One canary pinned to each of ``cpus`` (``canary-cpu<K>.jsonl`` in ``workdir``).
+
+    RuntimeError if any of them does not start; the ones already started are stopped.
+    """
+    canaries: list[Canary] = []
+    try:
+        for cpu in cpus:
+            canaries.append(Canary.start(workdir / f"canary-cpu{cpu}.jsonl", max_s, cpu=cpu))
+    except RuntimeError:
+        for c in canaries:
+            c.stop()
+        raise
+    return canaries
+
+
 def _merged(spans: Sequence[tuple[float, float]], pad_s: float) -> list[tuple[float, float]]:
     """``spans`` widened by ``pad_s`` on both sides, sorted and merged where they meet."""
     out: list[tuple[float, float]] = []
@@ -259,6 +326,23 @@ def _merged(spans: Sequence[tuple[float, float]], pad_s: float) -> list[tuple[fl
 def _covered_s(a: float, b: float, merged: Sequence[tuple[float, float]]) -> float:
     """Length of (a, b) inside the union of the disjoint sorted spans ``merged`` [s]."""
     return sum(max(0.0, min(b, e) - max(a, s)) for s, e in merged)
+
+
+def _intersected(
+    a: Sequence[tuple[float, float]], b: Sequence[tuple[float, float]]
+) -> list[tuple[float, float]]:
+    """Intersection of two lists of disjoint sorted spans (disjoint and sorted too)."""
+    out: list[tuple[float, float]] = []
+    i = j = 0
+    while i < len(a) and j < len(b):
+        s, e = max(a[i][0], b[j][0]), min(a[i][1], b[j][1])
+        if s < e:
+            out.append((s, e))
+        if a[i][1] < b[j][1]:
+            i += 1
+        else:
+            j += 1
+    return out
 
 
 def classify_misses(
@@ -286,13 +370,71 @@ def classify_misses(
     return out
 
 
+@dataclass(frozen=True)
+class MissCause:
+    """One miss classified against per-CPU canary gaps (times in seconds).
+
+    ``cause``/``stalled_s``: by the time stalled on any CPU (the union of the gaps).
+    ``stalled_s_by_cpu``: the part inside each CPU's own widened gaps.
+    ``cause_all_cpus``/``stalled_all_cpus_s``: by the time when every CPU was stalled at
+    once, which is all that one unpinned canary can see.
+    """
+
+    cause: str
+    stalled_s: float
+    stalled_s_by_cpu: dict[int, float]
+    cause_all_cpus: str
+    stalled_all_cpus_s: float
+
+
+def classify_misses_by_cpu(
+    misses: Sequence[tuple[float, float]],
+    gaps_by_cpu: Mapping[int, Sequence[tuple[float, float]]],
+    deadline_s: float,
+    tolerance_s: float = STALL_TOLERANCE_S,
+) -> list[MissCause]:
+    """:func:`classify_misses` with one canary per CPU.
+
+    ``gaps_by_cpu`` maps a CPU id to the gaps of the canary pinned to it. The miss is
+    ``"host"`` if it meets ``deadline_s`` once the time stalled on *any* CPU is taken out
+    (each gap widened by ``tolerance_s``, then all CPUs' gaps merged). A stall of one vCPU
+    can delay any process that is running or queued on it, and the bench cannot tell which
+    CPU the late tick waited on, so this rule errs towards the host; ``cause_all_cpus``
+    (only time stalled on every CPU at once) errs towards the app. The truth lies between.
+    """
+    flat = [g for gaps in gaps_by_cpu.values() for g in gaps]
+    union = classify_misses(misses, flat, deadline_s, tolerance_s)
+    per_cpu = {cpu: _merged(gaps, tolerance_s) for cpu, gaps in gaps_by_cpu.items()}
+    joint: list[tuple[float, float]] | None = None
+    for merged in per_cpu.values():
+        joint = merged if joint is None else _intersected(joint, merged)
+    joint = joint or []
+    out: list[MissCause] = []
+    for (a, b), (cause, stalled) in zip(misses, union, strict=True):
+        both = _covered_s(a, b, joint)
+        out.append(
+            MissCause(
+                cause=cause,
+                stalled_s=stalled,
+                stalled_s_by_cpu={cpu: _covered_s(a, b, m) for cpu, m in per_cpu.items()},
+                cause_all_cpus="host" if (b - a) - both <= deadline_s else "app",
+                stalled_all_cpus_s=both,
+            )
+        )
+    return out
+
+
 def canary_figures(
     gaps: Sequence[tuple[float, float]], window: tuple[float, float]
 ) -> dict[str, Any]:
-    """Count, max and share of the window of the canary gaps that overlap ``window``."""
+    """Count, max and share of the window of the canary gaps that overlap ``window``.
+
+    Gaps that overlap or touch (from canaries on different CPUs, or one canary's two
+    gaps back to back) are merged first and counted as one stall.
+    """
     t0, t1 = window
-    inside = [(a, b) for a, b in gaps if a < t1 and b > t0]
-    stalled = _covered_s(t0, t1, _merged(inside, 0.0))
+    inside = _merged([(a, b) for a, b in gaps if a < t1 and b > t0], 0.0)
+    stalled = _covered_s(t0, t1, inside)
     lengths = [(b - a) * 1000.0 for a, b in inside]
     return {
         "gaps": len(inside),
@@ -534,11 +676,11 @@ def _vehicle_figures(
     window: tuple[float, float],
     transit_s: float,
     nominal_ms: float,
-    gaps: Sequence[tuple[float, float]] | None,
+    gaps_by_cpu: Mapping[int, Sequence[tuple[float, float]]] | None,
 ) -> tuple[dict[str, Any], list[float]]:
     """One vehicle's figures, and its scan-to-setpoint latencies [ms].
 
-    ``gaps``: the host-stall canary's gaps (None: no canary, misses are not classified).
+    ``gaps_by_cpu``: each CPU's canary gaps (None: no canaries, misses are not classified).
     """
     log = _read_log(v.dir / "log" / "flight.jsonl")
     cmd = [float(r["t_s"]) for r in log if r.get("type") == "command"]
@@ -547,16 +689,29 @@ def _vehicle_figures(
     iv = np.diff(np.asarray(in_win)) * 1000.0 if len(in_win) >= 2 else np.zeros(0)
     deadline_s = MISS_FACTOR * nominal_ms / 1000.0
     miss_iv = [(a, b) for a, b in itertools.pairwise(in_win) if b - a > deadline_s]
-    causes = classify_misses(miss_iv, gaps, deadline_s) if gaps is not None else None
-    misses = [
-        {
+    causes = (
+        classify_misses_by_cpu(miss_iv, gaps_by_cpu, deadline_s)
+        if gaps_by_cpu is not None
+        else None
+    )
+
+    def miss(k: int, a: float, b: float) -> dict[str, Any]:
+        c = None if causes is None else causes[k]
+        return {
             "start_s": round(a, 4),
             "interval_ms": round((b - a) * 1000.0, 1),
-            "stalled_ms": None if causes is None else round(causes[k][1] * 1000.0, 1),
-            "cause": None if causes is None else causes[k][0],
+            "stalled_ms": None if c is None else round(c.stalled_s * 1000.0, 1),
+            "cause": None if c is None else c.cause,
+            "stalled_ms_by_cpu": (
+                None
+                if c is None
+                else {str(cpu): round(x * 1000.0, 1) for cpu, x in c.stalled_s_by_cpu.items()}
+            ),
+            "stalled_all_cpus_ms": None if c is None else round(c.stalled_all_cpus_s * 1000.0, 1),
+            "cause_all_cpus": None if c is None else c.cause_all_cpus,
         }
-        for k, (a, b) in enumerate(miss_iv)
-    ]
+
+    misses = [miss(k, a, b) for k, (a, b) in enumerate(miss_iv)]
     published: list[float] = []
     pub_file = v.dir / "scans.json"
     if pub_file.is_file():
@@ -592,8 +747,11 @@ def _vehicle_figures(
             "interval_p99_ms": _pct(iv.tolist(), 99),
             "interval_max_ms": round(float(iv.max()), 2) if iv.size else None,
             "deadline_misses": len(miss_iv),
-            "misses_host": None if causes is None else sum(c == "host" for c, _ in causes),
-            "misses_app": None if causes is None else sum(c == "app" for c, _ in causes),
+            "misses_host": None if causes is None else sum(c.cause == "host" for c in causes),
+            "misses_app": None if causes is None else sum(c.cause == "app" for c in causes),
+            "misses_app_all_cpus": (
+                None if causes is None else sum(c.cause_all_cpus == "app" for c in causes)
+            ),
             "misses": misses,
         },
         "latency_ms": {
@@ -628,28 +786,61 @@ def _router() -> Iterator[tuple[Any, str]]:
 
 
 def _canary_report(
-    canary: Canary | None, error: str | None, window: tuple[float, float]
+    canaries: Sequence[Canary], error: str | None, window: tuple[float, float]
 ) -> dict[str, Any]:
-    """The ``host_stalls`` figures of one window: the canary's gaps, policy and CPU."""
-    if canary is None:
+    """The ``host_stalls`` figures of one window: all CPUs' canaries, their union and more.
+
+    The top-level ``gaps``, ``max_ms``, ``p50_ms``, ``stalled_ms`` and ``stalled_pct`` are
+    those of the union (stalled on any CPU); ``per_cpu`` has each canary's own,
+    ``all_cpus`` those of the time when every CPU was stalled at once.
+    """
+    if not canaries:
         return {"error": error or "not started"}
-    got = canary.read()
-    start, end = got.get("start", {}), got.get("end", {})
-    if not start or not end or start["t_s"] > window[0] or end["t_s"] < window[1]:
-        return {"error": "the canary did not cover the whole window"}
     span = window[1] - window[0]
-    cpu = None
-    if canary.cpu0 is not None and canary.cpu1 is not None and span > 0:
-        cpu = round(100.0 * (canary.cpu1 - canary.cpu0) / span, 1)
+    per_cpu: list[dict[str, Any]] = []
+    gaps_by_cpu: dict[int, list[tuple[float, float]]] = {}
+    starts: list[dict[str, Any]] = []
+    for c in canaries:
+        got = c.read()
+        start, end = got.get("start", {}), got.get("end", {})
+        if not start or not end or start["t_s"] > window[0] or end["t_s"] < window[1]:
+            return {"error": f"the canary on CPU {c.cpu} did not cover the whole window"}
+        cpu = None
+        if c.cpu0 is not None and c.cpu1 is not None and span > 0:
+            cpu = round(100.0 * (c.cpu1 - c.cpu0) / span, 1)
+        key = -1 if c.cpu is None else c.cpu
+        gaps_by_cpu[key] = got["gaps"]
+        starts.append(start)
+        per_cpu.append(
+            {
+                "cpu": c.cpu,
+                "policy": start.get("policy"),
+                "affinity": start.get("affinity"),
+                "ran_on_cpus": end.get("ran_on_cpus"),
+                "cpu_pct": cpu,
+                **canary_figures(got["gaps"], window),
+            }
+        )
+    merged = [_merged(g, 0.0) for g in gaps_by_cpu.values()]
+    joint = merged[0]
+    for m in merged[1:]:
+        joint = _intersected(joint, m)
+    policies = sorted({str(st.get("policy")) for st in starts})
+    cpu_pcts = [p["cpu_pct"] for p in per_cpu]
     return {
         "error": None,
-        "policy": start.get("policy"),
-        "clock": start.get("clock"),
-        "sleep_ms": round(1000.0 * float(start.get("sleep_s", 0.0)), 2),
-        "threshold_ms": round(1000.0 * float(start.get("threshold_s", 0.0)), 2),
+        "policy": ", ".join(policies),
+        "clock": starts[0].get("clock"),
+        "sleep_ms": round(1000.0 * float(starts[0].get("sleep_s", 0.0)), 2),
+        "threshold_ms": round(1000.0 * float(starts[0].get("threshold_s", 0.0)), 2),
         "tolerance_ms": STALL_TOLERANCE_S * 1000.0,
-        "cpu_pct": cpu,
-        **canary_figures(got["gaps"], window),
+        "cpu_pct": None if None in cpu_pcts else round(sum(cpu_pcts), 1),
+        "scope": "union of the per-CPU canaries (stalled on any CPU)",
+        "cpus": [p["cpu"] for p in per_cpu],
+        **canary_figures([g for gaps in gaps_by_cpu.values() for g in gaps], window),
+        "per_cpu": per_cpu,
+        "all_cpus": canary_figures(joint, window),
+        "gaps_by_cpu": gaps_by_cpu,  # popped by run_fleet before the JSON
     }
 
 
@@ -670,13 +861,13 @@ def run_fleet(
     nominal_ms = 1000.0 / NOMINAL_RATE_HZ
     vehicles: list[_Vehicle] = []
     max_s = boot_timeout_s + duration_s + 60.0
-    canary: Canary | None = None
+    canaries: list[Canary] = []
     canary_error: str | None = None
     with _router() as (_router_session, endpoint):
         zconf = _client_config(workdir / "zenoh-client.json5", endpoint)
         try:
             try:
-                canary = Canary.start(workdir / "canary.jsonl", max_s)
+                canaries = start_canaries(workdir, max_s, range(os.cpu_count() or 1))
             except RuntimeError as exc:
                 canary_error = str(exc)  # the bench goes on; misses stay unclassified
             for k in range(n):
@@ -715,8 +906,8 @@ def run_fleet(
                 time.sleep(0.25)
             t0 = time.monotonic()
             bench0, busy0 = os.times(), machine_cpu_s()
-            if canary is not None:
-                canary.cpu0 = canary.sample_cpu()
+            for cn in canaries:
+                cn.cpu0 = cn.sample_cpu()
             for v in vehicles:
                 for role, p in (("app", v.app), ("sim", v.sim)):
                     c = proc_cpu_s(p.pid) if p is not None else None
@@ -729,17 +920,18 @@ def run_fleet(
             t1 = time.monotonic()
             flying_at_end = sum(1 for v in vehicles if v.app is not None and v.app.poll() is None)
             bench1, busy1 = os.times(), machine_cpu_s()
-            if canary is not None:
-                canary.cpu1 = canary.sample_cpu()
-                canary.stop()  # the window is over; the shutdown below is not measured
+            for cn in canaries:
+                cn.cpu1 = cn.sample_cpu()
+            for cn in canaries:
+                cn.stop()  # the window is over; the shutdown below is not measured
             for v in vehicles:
                 for role, p in (("app", v.app), ("sim", v.sim)):
                     c = proc_cpu_s(p.pid) if p is not None else None
                     if c is not None:
                         v.cpu1[role] = c
         finally:
-            if canary is not None:
-                canary.stop()
+            for cn in canaries:
+                cn.stop()
             # The apps first (one SIGINT each: they hold while their mock still runs and
             # write summary.json), then the workers.
             for v in vehicles:
@@ -752,8 +944,8 @@ def run_fleet(
                 _reap(v.sim, 10.0)
     span = t1 - t0
     window = (t0, t1)
-    stall = _canary_report(canary, canary_error, window)
-    gaps = canary.read()["gaps"] if canary is not None and stall.get("error") is None else None
+    stall = _canary_report(canaries, canary_error, window)
+    gaps = stall.pop("gaps_by_cpu", None)
     per: list[dict[str, Any]] = []
     lat_all: list[float] = []  # pooled over the vehicles
     for v in vehicles:
@@ -773,6 +965,7 @@ def run_fleet(
     misses = sum(p["window"]["deadline_misses"] for p in per)
     host = sum(p["window"]["misses_host"] for p in per) if gaps is not None else None
     app = sum(p["window"]["misses_app"] for p in per) if gaps is not None else None
+    app_all = sum(p["window"]["misses_app_all_cpus"] for p in per) if gaps is not None else None
     complete = flying_at_end == n and span >= 0.9 * duration_s
     flying = sum(1 for p in per if p["reached_follow"])
     aborted = [p["summary"]["exit_reason"] for p in per if p["app_exit_code"] not in (0, 130)]
@@ -804,6 +997,7 @@ def run_fleet(
         ),
         "misses_host": host,
         "misses_app": app,
+        "misses_app_all_cpus": app_all,
         "vehicles_missing_deadline": sum(1 for p in per if p["window"]["deadline_misses"]),
         "vehicles_missing_deadline_app": (
             sum(1 for p in per if p["window"]["misses_app"]) if gaps is not None else None
@@ -959,6 +1153,9 @@ def run(args: argparse.Namespace) -> int:
     ok_app = [r["vehicles"] for r in out["runs"] if r["ok_app"]]
     classified = all(r["ok_app"] is not None for r in out["runs"])
     out["largest_n_without_app_misses"] = max(ok_app) if ok_app and classified else None
+    # The stricter rule, by the time when every CPU was stalled at once (one unpinned canary).
+    ok_all = [r["vehicles"] for r in out["runs"] if r["ok_app"] and r["misses_app_all_cpus"] == 0]
+    out["largest_n_without_app_misses_all_cpus"] = max(ok_all) if ok_all and classified else None
     out["machine"]["loadavg_after"] = list(os.getloadavg())
     _print_table(out, sys.stderr if args.json else sys.stdout)
     if args.json:
@@ -1001,33 +1198,45 @@ def _print_run(r: dict[str, Any], file: TextIO) -> None:
 def _stall_text(st: dict[str, Any]) -> str:
     if st.get("error"):
         return f"unknown ({st['error']})"
+    cpus = ", ".join(f"CPU {c['cpu']} {c['gaps']}" for c in st.get("per_cpu", []))
     return (
-        f"{st['gaps']} gaps > {st['threshold_ms']:.0f} ms (max {st['max_ms']} ms, "
+        f"{st['gaps']} stalls on any CPU > {st['threshold_ms']:.0f} ms ({cpus}; "
+        f"on all at once {st['all_cpus']['gaps']}; max {st['max_ms']} ms, "
         f"{st['stalled_pct']}% of the window)"
     )
 
 
 def _print_table(out: dict[str, Any], file: TextIO) -> None:
-    """Per N: deadline misses total / host / app, and the canary's gaps."""
+    """Per N: deadline misses total / host / app, and the canaries' gaps."""
     print(
         f"deadline misses (interval > {out['deadline_miss_ms']:.0f} ms) by cause; host = "
-        "within the deadline once the canary's stall time in it is taken out",
+        "within the deadline once the time stalled on any CPU (per-CPU canaries) is taken "
+        "out; app(all) = the same with only the time stalled on every CPU at once",
         file=file,
     )
-    print("   N  misses  host   app  canary gaps  max gap ms  stalled %  policy", file=file)
+    print(
+        "   N  misses  host   app  app(all)  gaps per CPU  any CPU  all CPUs  max gap ms"
+        "  stalled %  policy",
+        file=file,
+    )
     for r in out["runs"]:
         st = r["host_stalls"]
         if st.get("error"):
-            tail = f"  canary: {st['error']}"
+            tail = f"  canaries: {st['error']}"
         else:
+            per_cpu = "/".join(str(c["gaps"]) for c in st["per_cpu"])
             tail = (
-                f"  {st['gaps']:>11}  {st['max_ms'] if st['max_ms'] is not None else '-':>10}"
+                f"  {per_cpu:>12}  {st['gaps']:>7}  {st['all_cpus']['gaps']:>8}"
+                f"  {st['max_ms'] if st['max_ms'] is not None else '-':>10}"
                 f"  {st['stalled_pct']:>9}  {st['policy']}"
             )
         host = "-" if r["misses_host"] is None else r["misses_host"]
         app = "-" if r["misses_app"] is None else r["misses_app"]
+        app_all = "-" if r.get("misses_app_all_cpus") is None else r["misses_app_all_cpus"]
         print(
-            f"{r['vehicles']:>4}  {r['deadline_misses']:>6}  {host:>4}  {app:>4}" + tail, file=file
+            f"{r['vehicles']:>4}  {r['deadline_misses']:>6}  {host:>4}  {app:>4}  {app_all:>8}"
+            + tail,
+            file=file,
         )
     print(f"largest N without deadline misses: {out['largest_n_without_misses']}", file=file)
     print(

@@ -119,10 +119,69 @@ def test_more_stall_never_turns_a_host_miss_into_an_app_miss(
     assert all(c == "app" for c, _ in fleet_bench.classify_misses(misses, [], DEADLINE_S))
 
 
+def test_a_miss_is_the_host_s_when_stalls_on_two_cpus_together_explain_it() -> None:
+    # 160 ms interval. CPU 0 stalls 1.020-1.050, CPU 1 1.050-1.080; widened by 5 ms:
+    # 1.015-1.055 and 1.045-1.085, 40 ms each, 70 ms on either CPU, 10 ms on both at once.
+    misses = [(1.000, 1.160)]
+    gaps = {0: [(1.02, 1.05)], 1: [(1.05, 1.08)]}
+    (got,) = fleet_bench.classify_misses_by_cpu(misses, gaps, DEADLINE_S)
+    assert got.cause == "host" and got.stalled_s == pytest.approx(0.070)  # 90 ms left
+    assert got.stalled_s_by_cpu == pytest.approx({0: 0.040, 1: 0.040})
+    # Neither CPU's canary alone explains it (120 ms left), nor the time both were stalled.
+    for one in ({0: gaps[0]}, {1: gaps[1]}):
+        assert fleet_bench.classify_misses_by_cpu(misses, one, DEADLINE_S)[0].cause == "app"
+    assert got.cause_all_cpus == "app" and got.stalled_all_cpus_s == pytest.approx(0.010)
+
+
+def test_a_stall_on_one_cpu_is_the_host_s_but_not_by_the_all_cpus_rule() -> None:
+    # CPU 1 stalls 80 ms inside a 130 ms interval; CPU 0 does not stall.
+    misses = [(2.0, 2.13)]
+    (got,) = fleet_bench.classify_misses_by_cpu(misses, {0: [], 1: [(2.02, 2.1)]}, DEADLINE_S)
+    assert (got.cause, got.cause_all_cpus) == ("host", "app")
+    assert got.stalled_s_by_cpu == pytest.approx({0: 0.0, 1: 0.090})
+    assert got.stalled_all_cpus_s == 0.0
+    # The same stall on both CPUs is the host's by both rules.
+    both = {0: [(2.02, 2.1)], 1: [(2.03, 2.1)]}
+    (got,) = fleet_bench.classify_misses_by_cpu(misses, both, DEADLINE_S)
+    assert (got.cause, got.cause_all_cpus) == ("host", "host")
+    assert got.stalled_all_cpus_s == pytest.approx(0.080)  # 2.025-2.105
+
+
+_spans = st.lists(
+    st.tuples(st.floats(0.0, 10.0), st.floats(0.0, 0.2)).map(lambda t: (t[0], t[0] + t[1])),
+    max_size=12,
+)
+
+
+@given(
+    misses=st.lists(
+        st.tuples(st.floats(0.0, 10.0), st.floats(0.101, 0.5)).map(lambda t: (t[0], t[0] + t[1])),
+        max_size=12,
+    ),
+    cpu0=_spans,
+    cpu1=_spans,
+)
+def test_per_cpu_classification_lies_between_the_all_cpus_and_the_flat_rules(
+    misses: list[tuple[float, float]],
+    cpu0: list[tuple[float, float]],
+    cpu1: list[tuple[float, float]],
+) -> None:
+    got = fleet_bench.classify_misses_by_cpu(misses, {0: cpu0, 1: cpu1}, DEADLINE_S)
+    flat = fleet_bench.classify_misses(misses, [*cpu0, *cpu1], DEADLINE_S)
+    assert [(g.cause, g.stalled_s) for g in got] == flat  # the union is the flat rule
+    for (a, b), g in zip(misses, got, strict=True):
+        by_cpu = g.stalled_s_by_cpu
+        assert g.stalled_all_cpus_s <= min(by_cpu.values()) + 1e-12
+        assert max(by_cpu.values()) <= g.stalled_s + 1e-12 <= sum(by_cpu.values()) + 2e-12
+        assert g.stalled_s <= (b - a) + 1e-12
+        assert not (g.cause_all_cpus == "host" and g.cause == "app")
+
+
 def test_canary_figures_count_only_gaps_in_the_window() -> None:
     gaps = [(0.5, 0.6), (0.99, 1.03), (2.0, 2.05), (2.04, 2.1), (4.95, 5.2), (6.0, 6.1)]
     got = fleet_bench.canary_figures(gaps, (1.0, 5.0))
-    assert got["gaps"] == 4 and got["max_ms"] == pytest.approx(250.0)
+    # The two overlapping gaps (e.g. from two CPUs' canaries) are one stall of 100 ms.
+    assert got["gaps"] == 3 and got["max_ms"] == pytest.approx(250.0)
     # 30 + 100 (the two overlapping gaps merged) + 50 ms inside the 4 s window.
     assert got["stalled_ms"] == pytest.approx(180.0) and got["stalled_pct"] == pytest.approx(4.5)
     assert fleet_bench.canary_figures([], (1.0, 5.0))["max_ms"] is None
@@ -147,6 +206,42 @@ def test_canary_process_starts_samples_and_stops(tmp_path: Path) -> None:
     for a, b in got["gaps"]:
         assert start["t_s"] <= a < b <= end["t_s"] and b - a > start["threshold_s"]
     assert not _alive(canary.proc.pid)
+    assert _children_of(os.getpid()) == []
+
+
+def _cpus_allowed(pid: int) -> str:
+    for line in Path(f"/proc/{pid}/status").read_text().splitlines():
+        if line.startswith("Cpus_allowed_list:"):
+            return line.split(":", 1)[1].strip()
+    raise AssertionError(f"no Cpus_allowed_list for {pid}")
+
+
+def test_pinned_canaries_run_each_on_its_cpu(tmp_path: Path) -> None:
+    cpus = list(range(os.cpu_count() or 1))
+    canaries = fleet_bench.start_canaries(tmp_path, 30.0, cpus)
+    try:
+        assert [c.cpu for c in canaries] == cpus
+        time.sleep(0.3)
+        for c in canaries:
+            assert c.proc.poll() is None and _cpus_allowed(c.proc.pid) == str(c.cpu)
+    finally:
+        for c in canaries:
+            c.stop()
+    for cpu, c in zip(cpus, canaries, strict=True):
+        assert c.proc.returncode == 0 and c.out == tmp_path / f"canary-cpu{cpu}.jsonl"
+        got = c.read()
+        assert got["start"]["cpu"] == cpu and got["start"]["affinity"] == [cpu]
+        assert got["end"]["ran_on_cpus"] == [cpu]  # sampled every 250 wake-ups
+        assert got["end"]["samples"] > 50
+        for a, b in got["gaps"]:
+            assert got["start"]["t_s"] <= a < b <= got["end"]["t_s"]
+    assert _children_of(os.getpid()) == []
+
+
+def test_a_canary_that_cannot_be_pinned_stops_them_all(tmp_path: Path) -> None:
+    bad = (os.cpu_count() or 1) + 1000  # no such CPU: sched_setaffinity fails
+    with pytest.raises(RuntimeError, match=f"CPU {bad}.*cannot pin"):
+        fleet_bench.start_canaries(tmp_path, 30.0, [0, bad])
     assert _children_of(os.getpid()) == []
 
 
@@ -175,12 +270,23 @@ def test_fleet_one_vehicle(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -
     stalls = run["host_stalls"]
     assert stalls["error"] is None and stalls["clock"] == "CLOCK_MONOTONIC"
     assert stalls["gaps"] >= 0 and stalls["cpu_pct"] is not None
+    cpus = list(range(os.cpu_count() or 1))
+    assert stalls["cpus"] == cpus and [c["cpu"] for c in stalls["per_cpu"]] == cpus
+    for c in stalls["per_cpu"]:
+        assert c["affinity"] == [c["cpu"]] and c["ran_on_cpus"] == [c["cpu"]]
+    assert stalls["all_cpus"]["stalled_ms"] <= min(c["stalled_ms"] for c in stalls["per_cpu"])
+    assert max(c["stalled_ms"] for c in stalls["per_cpu"]) <= stalls["stalled_ms"]
+    assert "gaps_by_cpu" not in stalls
     assert run["misses_host"] + run["misses_app"] == run["deadline_misses"]
+    assert run["misses_app"] <= run["misses_app_all_cpus"] <= run["deadline_misses"]
     assert run["ok_app"] == (run["misses_app"] == 0)
     (v,) = run["per_vehicle"]
     assert v["setpoints"] > 0 and v["window"]["setpoints"] > 0
     assert len(v["window"]["misses"]) == v["window"]["deadline_misses"]
     assert all(m["cause"] in ("host", "app") for m in v["window"]["misses"])
+    for m in v["window"]["misses"]:
+        assert set(m["stalled_ms_by_cpu"]) == {str(c) for c in cpus}
+        assert m["cause_all_cpus"] in ("host", "app")
     assert v["latency_ms"]["count"] > 0
     assert v["cpu_pct"]["vehicle"] is not None and v["cpu_pct"]["vehicle"] > 0
     assert v["summary"]["setpoint_interval"]["count"] > 0
