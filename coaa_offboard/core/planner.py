@@ -136,6 +136,9 @@ class ReplanRequest:
     requested_at_s: float
     reason: str
     leg: int
+    virtual_blocked: NDArray[np.bool_] | None = None
+    """Cells closed to A* beyond the map: gaps the vehicle has failed to pass (see
+    ``CoaaPlanner``), applied after the inflation, as they are."""
 
     def planning_grid(self) -> tuple[NDArray[np.bool_], NDArray[np.float64] | None]:
         """Blocked cells (occupied, inflated by ``inflation_m``) and the danger cost."""
@@ -164,6 +167,8 @@ class ReplanRequest:
                     blocked[i0:i1, j0:j1] &= occupied[i0:i1, j0:j1]
                 else:
                     blocked[i0:i1, j0:j1] = False
+        if self.virtual_blocked is not None:
+            blocked |= self.virtual_blocked
         return blocked, cell_cost
 
     def solve(self) -> PlanResult:
@@ -273,6 +278,7 @@ class Planner:
         self.path: Vec = np.zeros((0, 2))
         self.path_index = 0
         self._path_origin = np.zeros(2)
+        self._virtual: NDArray[np.bool_] | None = None
         self._hold_until_s: float | None = None
         self._pending: ReplanRequest | None = None
         self._last_replan_s = -np.inf
@@ -360,6 +366,7 @@ class Planner:
             requested_at_s=now_s,
             reason=reason,
             leg=self.mission_index,
+            virtual_blocked=None if self._virtual is None else self._virtual.copy(),
         )
 
     def _request_replan(self, position: Vec, now_s: float, reason: str) -> ReplanRequest | None:
@@ -393,6 +400,11 @@ class Planner:
             self.path = np.zeros((0, 2))
             self.mode = PlannerMode.NO_PATH
             self.counters.events.append(f"no path ({plan.astar.reason})")
+            if self._virtual is not None and plan.request.virtual_blocked is not None:
+                # The gaps closed after failed passes were the only way: open them again.
+                self._virtual = None
+                self._last_replan_s = -np.inf
+                self.counters.events.append("closed gaps reopened")
         self.stuck.reset()
         self.net.reset()
 
@@ -693,6 +705,8 @@ class CoaaPlanner(Planner):
                 reason = "no progress"
                 self._best_at_s = now_s
         if reason is not None:
+            if improved and reason in ("stuck", "no progress"):
+                self._close_failed_gap(position)
             replan = self._request_replan(position, now_s, reason)
 
         if self.mode is PlannerMode.NO_PATH:
@@ -736,6 +750,74 @@ class CoaaPlanner(Planner):
         self._d1_m = cmd.d1_m
         self._v_a = cmd.speed_limit_m_s
         return self._output(cmd.velocity_ne_m_s, False, events_from, replan)
+
+    def _close_failed_gap(self, position: Vec) -> None:
+        """Close the gap the vehicle failed to pass on its way to the path point.
+
+        A* sees a gap through the inflation as open when its middle cells clear it, but on a
+        0.5 m map a 1.5 m gap and a 2 m door look alike, and braking keeps 0.8 x the
+        inflation from every cell: the vehicle circled a 1.5 m gap between a pillar and a
+        rack for minutes (factory, seed 0). When it is stuck or makes no progress on an A*
+        path, the tightest point of the line to the path point, if tighter than the braking
+        margin plus a quarter metre, is closed to A* with a disc reaching the obstacles on
+        both sides, so the replan goes another way. If that leaves no way at all, the closed
+        gaps are opened again (``accept_plan``).
+        """
+        if self.mode is not PlannerMode.FOLLOW_PATH or self.path_index >= self.path.shape[0]:
+            return
+        target = self.path[self.path_index]
+        length = float(np.hypot(*(target - position)))
+        if length < 1e-6:
+            return
+        spec = self.grid.spec
+        res = spec.resolution_m
+        margin = _BRAKE_MARGIN * self.inflation_m
+        mid = 0.5 * (position + target)
+        near = occupied_within(self.grid.occupied, spec, mid, 0.5 * length + margin + 1.0)
+        if near.count == 0:
+            return
+        steps = max(2, int(np.ceil(length / (0.5 * res))) + 1)
+        samples = position[None, :] + np.linspace(0.0, 1.0, steps)[:, None] * (target - position)
+        # A gap has obstacles on both sides of the line: its width at each sample is the
+        # clearance to the left plus the clearance to the right.
+        # Only cells abeam of a sample count (within a cell along the line), so a corner the
+        # line turns past is not taken for a gap; a line through a known obstacle is none.
+        origin = np.array([spec.origin_n_m, spec.origin_e_m])
+        if not segment_is_free(
+            self.grid.occupied, (position - origin) / res, (target - origin) / res
+        ):
+            return
+        d = (target - position) / length
+        rel = near.points_ne_m[None, :, :] - samples[:, None, :]
+        along = rel[..., 0] * d[0] + rel[..., 1] * d[1]
+        across = d[0] * rel[..., 1] - d[1] * rel[..., 0]
+        abeam = np.abs(along) <= res
+        dist = np.abs(across) - 0.5 * res
+        inf = np.inf
+        to_left = np.where(abeam & (across > 0.0), dist, inf).min(axis=1)
+        to_right = np.where(abeam & (across <= 0.0), dist, inf).min(axis=1)
+        width = np.maximum(to_left, 0.0) + np.maximum(to_right, 0.0)
+        k = int(np.argmin(width))
+        radius = 0.5 * float(width[k]) + res
+        if not width[k] < 2.0 * (margin + 0.25):
+            return  # wide enough to fly: the vehicle is stuck for another reason
+        if float(np.hypot(*(samples[k] - position))) <= radius + res:
+            return  # the vehicle is in it: closing it would close the vehicle in
+        if self._virtual is None:
+            self._virtual = np.zeros(spec.shape, dtype=bool)
+        ci, cj = spec.world_to_cell(samples[k, 0], samples[k, 1])
+        r = int(np.ceil(radius / res))
+        i0, i1 = max(int(ci) - r, 0), min(int(ci) + r + 1, spec.n_rows)
+        j0, j1 = max(int(cj) - r, 0), min(int(cj) + r + 1, spec.n_cols)
+        if i0 >= i1 or j0 >= j1:
+            return
+        ii, jj = np.mgrid[i0:i1, j0:j1]
+        n, e = spec.cell_to_world(ii, jj)
+        disc = np.hypot(n - samples[k, 0], e - samples[k, 1]) <= radius
+        self._virtual[i0:i1, j0:j1] |= disc
+        self.counters.events.append(
+            f"gap closed at ({samples[k, 0]:.1f}, {samples[k, 1]:.1f}), {width[k]:.2f} m wide"
+        )
 
 
 class ContinuousAStarPlanner(Planner):

@@ -4,8 +4,10 @@ from __future__ import annotations
 
 import numpy as np
 
+from coaa_offboard.core.gridspec import GridSpec
 from coaa_offboard.core.params import PlannerParams
 from coaa_offboard.sim.engine import Algorithm, AnchorShaper, SimConfig, run_mission
+from coaa_offboard.sim.world import World
 from coaa_offboard.sim.worlds import random_map
 
 
@@ -76,3 +78,24 @@ def test_link_latency_delays_the_vehicle_and_is_still_flown_safely() -> None:
     assert first_move(late.trajectory_ne_m) - first_move(prompt.trajectory_ne_m) >= 2
     assert late.success and late.collisions == 0, late.reason
     assert late.min_clearance_m > 0.4
+
+
+def _gap_world(width_m: float, low_e_m: float) -> World:
+    """A wall across the way with one gap ``width_m`` wide and a wide opening 16 m aside."""
+    spec = GridSpec(0.0, 0.0, 0.1, 400, 400)
+    ii, jj = np.meshgrid(np.arange(400), np.arange(400), indexing="ij")
+    n, e = spec.cell_to_world(ii, jj)
+    gap = (e > low_e_m) & (e < low_e_m + width_m)
+    wall = (np.abs(n - 20.0) < 0.25) & ~gap & ~(e > 36.0)
+    mid = low_e_m + 0.5 * width_m
+    return World("gap", spec, wall, start=(5.0, mid), goal=(35.0, mid))
+
+
+def test_a_gap_the_vehicle_cannot_pass_is_closed_and_flown_round() -> None:
+    """A 1.8 m gap: A* sees it open, braking keeps the vehicle out of it (0.72 m from each
+    side). Without closing it the vehicle circled in front of it until the timeout."""
+    world = _gap_world(1.8, 19.25)
+    result = run_mission(world, PlannerParams(), SimConfig(Algorithm.COAA, max_time_s=150.0))
+    assert result.success, result.reason
+    assert result.flight_time_s < 60.0
+    assert result.min_clearance_m > 0.4
