@@ -842,6 +842,24 @@ class Executor:
                                 "watchdog held position, switching to HOLD"
                             ),
                         )
+                frozen_s = self.watchdog.frozen_for_s()
+                if frozen_s >= cfg.freeze_abort_s:
+                    # Still tripped as the loop wakes: the telemetry it is about to read is
+                    # as old as the freeze, so say what happened before the link check
+                    # takes it for a lost link.
+                    self.recorder.event(
+                        now,
+                        "watchdog_hold",
+                        frozen_s=round(frozen_s, 3),
+                        last_fresh_s=self.watchdog.last_fresh_s,
+                    )
+                    await self._abort_hold(
+                        tel,
+                        LoopFrozen(
+                            f"the control loop froze for {frozen_s:.2f} s; the watchdog held "
+                            "position, switching to HOLD"
+                        ),
+                    )
             if self._stop_event.is_set():
                 await self._stop_flight(tel)
             self._check_link_and_mode(tel, now)

@@ -130,6 +130,11 @@ class CommandWatchdog:
         with self._lock:
             return self._last_fresh_s
 
+    def frozen_for_s(self) -> float:
+        """How long the current trip has gone without a fresh command, 0 if none is on [s]."""
+        with self._lock:
+            return self._clock() - self._last_fresh_s if self._current is not None else 0.0
+
     @property
     def tripped(self) -> bool:
         with self._lock:

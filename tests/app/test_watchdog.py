@@ -33,7 +33,10 @@ def test_trips_once_when_feeds_stop_and_reports_the_freeze() -> None:
         assert calls[0] - last >= 0.05
         assert wd.tripped
         assert wd.take_trip() is None  # not finished until the loop feeds again
+        # ...but the loop waking from the freeze can read how long it has lasted.
+        assert wd.frozen_for_s() >= 0.15
         wd.feed()
+        assert wd.frozen_for_s() == 0.0
         trip = wd.take_trip()
         assert trip is not None
         assert trip.last_fresh_s == last
