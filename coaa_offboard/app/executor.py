@@ -826,33 +826,21 @@ class Executor:
             # -- safety checks (may hold and raise) --------------------------------------
             if self.watchdog is not None:
                 trip = self.watchdog.take_trip()
-                if trip is not None:
-                    self.recorder.event(
-                        now,
-                        "watchdog_hold",
-                        frozen_s=round(trip.frozen_s, 3),
-                        last_fresh_s=trip.last_fresh_s,
-                        tripped_s=trip.tripped_s,
-                    )
-                    if trip.frozen_s >= cfg.freeze_abort_s:
-                        await self._abort_hold(
-                            tel,
-                            LoopFrozen(
-                                f"the control loop froze for {trip.frozen_s:.2f} s; the "
-                                "watchdog held position, switching to HOLD"
-                            ),
-                        )
-                frozen_s = self.watchdog.frozen_for_s()
-                if frozen_s >= cfg.freeze_abort_s:
-                    # Still tripped as the loop wakes: the telemetry it is about to read is
-                    # as old as the freeze, so say what happened before the link check
-                    # takes it for a lost link.
+                # A trip finished by the last feed, or one still running as the loop wakes
+                # (its telemetry is as old as the freeze: say what happened before the link
+                # check takes it for a lost link).
+                frozen_s = max(
+                    trip.frozen_s if trip is not None else 0.0, self.watchdog.frozen_for_s()
+                )
+                if trip is not None or frozen_s >= cfg.freeze_abort_s:
                     self.recorder.event(
                         now,
                         "watchdog_hold",
                         frozen_s=round(frozen_s, 3),
-                        last_fresh_s=self.watchdog.last_fresh_s,
+                        last_fresh_s=(trip or self.watchdog).last_fresh_s,
+                        tripped_s=None if trip is None else trip.tripped_s,
                     )
+                if frozen_s >= cfg.freeze_abort_s:
                     await self._abort_hold(
                         tel,
                         LoopFrozen(
