@@ -190,6 +190,30 @@ def ahead_distance(obstacles: ClosestObstacles, position_ne_m: Vec, heading_ne: 
     return float(np.min(obstacles.distances_m[ahead] / cos[ahead]))
 
 
+def corridor_distance(
+    obstacles: ClosestObstacles, position_ne_m: Vec, heading_ne: Vec, half_width_m: float
+) -> float:
+    """How far the vehicle can fly along ``heading_ne`` before a disc of ``half_width_m``
+    round it touches one of the known obstacles, for the speed limit [m].
+
+    An obstacle ``x`` ahead and ``y`` abeam of the heading is met after
+    ``x - sqrt(w^2 - y^2)`` when ``|y| < w``; those farther abeam, or behind, are never
+    met. A wall alongside does not slow the vehicle at all (``ahead_distance`` counts it as
+    twice its offset), one across its way does. inf if none is met or the heading is zero.
+    """
+    h = _unit(heading_ne)
+    if obstacles.count == 0 or not np.any(h):
+        return float("inf")
+    diff = obstacles.points_ne_m - position_ne_m
+    along = diff @ h
+    across = np.abs(diff[:, 0] * h[1] - diff[:, 1] * h[0])
+    met = (across < half_width_m) & (along > 0.0)
+    if not np.any(met):
+        return float("inf")
+    reach = along[met] - np.sqrt(half_width_m**2 - across[met] ** 2)
+    return float(max(np.min(reach), 0.0))
+
+
 def balanced_away(obstacles: ClosestObstacles, position_ne_m: Vec, d_prox_m: float) -> Vec:
     """Push-back direction of ``PushBack.BALANCED``, scaled to at most 1.
 
@@ -221,6 +245,7 @@ def avoidance_command(
     speed_obstacles: ClosestObstacles | None = None,
     push_obstacles: ClosestObstacles | None = None,
     push_prox_m: float | None = None,
+    speed_band_m: float | None = None,
 ) -> AvoidanceCommand:
     """The vector field of Eqs. 2-11 for one tick.
 
@@ -242,6 +267,9 @@ def avoidance_command(
         obstacles instead of away from the closest one (``PushBack.BALANCED``).
     push_prox_m
         If given, the distance inside which the push-back acts (Eq. 8), instead of D_prox.
+    speed_band_m
+        With ``speed_obstacles``: Eq. 10 reads :func:`corridor_distance` with this half
+        width instead of :func:`ahead_distance` (``SpeedLimit.CORRIDOR``).
     """
     u_t2p = _unit(target_ne_m - position_ne_m)
     if obstacles.count == 0:
@@ -266,7 +294,9 @@ def avoidance_command(
             away = balanced_away(push_obstacles, position_ne_m, d_push)
         heading = _unit(push * away + u_c)  # Eq. 9
         d_speed = d1
-        if speed_obstacles is not None:
+        if speed_obstacles is not None and speed_band_m is not None:
+            d_speed = corridor_distance(speed_obstacles, position_ne_m, heading, speed_band_m)
+        elif speed_obstacles is not None:
             d_speed = ahead_distance(speed_obstacles, position_ne_m, heading)
         v_a = sigmoid_speed(d_speed, v_max_m_s, d_prox_m, k_per_m)  # Eq. 10
     v_a = min(v_a, arrival_speed_limit_m_s)
@@ -321,6 +351,7 @@ def limit_approach(
     iterations: int = 4,
     measured_ne_m_s: Vec | None = None,
     overdrive: float = 0.0,
+    band_m: float | None = None,
 ) -> Vec:
     """Cap the part of a command that closes on each obstacle at the braking speed for the
     distance left beyond ``margin_m``; the tangential part is kept.
@@ -338,10 +369,21 @@ def limit_approach(
     each obstacle's cap is lowered by ``overdrive`` times the amount the vehicle's approach
     speed exceeds the curve, down to a reverse of at most that approach speed: the velocity
     loop then brakes as hard as the excess needs.
+
+    Each cell taken alone is a wall square to the line to it, so a wall alongside the
+    vehicle, 2.5 m off, capped a 5 m/s flight past it at 3.8 m/s through the cells ~45
+    degrees ahead, which the vehicle would never reach. With ``band_m``, only the cells the
+    vehicle would meet braking straight along the command or along its measured velocity
+    count: those less than ``band_m`` (to the cell's edge) off either line, ahead of the
+    vehicle or abeam.
     """
     v = np.array(velocity_ne_m_s, dtype=np.float64)
     if obstacles.count == 0:
         return v
+    if band_m is not None:
+        obstacles = _in_band(obstacles, position_ne_m, band_m, v, measured_ne_m_s)
+        if obstacles.count == 0:
+            return v
     diff = obstacles.points_ne_m - position_ne_m
     u = diff / np.maximum(np.hypot(diff[:, 0], diff[:, 1]), 1e-9)[:, None]
     dist = np.maximum(obstacles.distances_m - margin_m, 0.0)
@@ -358,3 +400,27 @@ def limit_approach(
             break
         v -= excess[k] * u[k]
     return v
+
+
+def _in_band(
+    obstacles: ClosestObstacles,
+    position_ne_m: Vec,
+    band_m: float,
+    *directions: Vec | None,
+) -> ClosestObstacles:
+    """The obstacles within ``band_m`` (to the cell edge, as ``distances_m``) of the ray from
+    the vehicle along any of ``directions``: abeam or ahead, not behind. A zero direction
+    keeps nothing; an obstacle inside ``band_m`` of the vehicle is kept always."""
+    diff = obstacles.points_ne_m - position_ne_m
+    edge = np.maximum(np.hypot(diff[:, 0], diff[:, 1]) - obstacles.distances_m, 0.0)
+    keep = obstacles.distances_m < band_m
+    for direction in directions:
+        if direction is None:
+            continue
+        h = _unit(np.asarray(direction, dtype=np.float64))
+        if not np.any(h):
+            continue
+        along = diff @ h
+        across = np.abs(diff[:, 0] * h[1] - diff[:, 1] * h[0])
+        keep |= (along > -edge) & (across - edge < band_m)
+    return ClosestObstacles(obstacles.points_ne_m[keep], obstacles.distances_m[keep])

@@ -28,6 +28,10 @@ class SpeedLimit(enum.Enum):
     every known obstacle within braking range (``avoidance.ahead_distance``): a wall alongside
     slows the vehicle much less than one across its way. Lateral safety is kept by the
     push-back (Eq. 8) and the braking envelope, which caps any approach at any angle."""
+    CORRIDOR = "corridor"
+    """How far the vehicle can fly along the heading before its disc, the A* inflation
+    wide, meets a known obstacle (``avoidance.corridor_distance``): only what lies in its
+    way slows it; a wall alongside, however close, does not."""
 
 
 class PushBack(enum.Enum):
@@ -111,6 +115,15 @@ class PlannerParams:
         How much harder than the braking curve the command brakes while the vehicle's own
         approach speed is above the curve: the cap is lowered by this times the excess
         (``avoidance.limit_approach``; 0 trusts the vehicle to follow the command) [-].
+    corner_lookahead_s
+        An A* path's corner is cut once the vehicle is this many seconds of flight from it,
+        if the line to the next path point is clear by the A* inflation; 0 aims at each
+        corner until within the path acceptance radius [s].
+    brake_in_band
+        Brake only for the obstacles the vehicle would meet going straight along its command
+        or its velocity, within the A* inflation of either line (``limit_approach``'s
+        ``band_m``); False brakes for every cell as if it were a wall square to the line to
+        it, which slows a flight past a wall alongside.
     """
 
     r_obs_m: float = 10.0
@@ -130,13 +143,15 @@ class PlannerParams:
     pass_speed_m_s: float = 2.0
     obstacle_mode: ObstacleMode = ObstacleMode.CELLS
     trigger: Trigger = Trigger.IMPROVED
-    speed_limit: SpeedLimit = SpeedLimit.AHEAD
+    speed_limit: SpeedLimit = SpeedLimit.CORRIDOR
     push_back: PushBack = PushBack.BALANCED
     replan_cooldown_s: float = 2.0
     continuous_rate_hz: float = 2.0
     brake_accel_m_s2: float = 2.5
     brake_latency_s: float = 0.5
     brake_overdrive: float = 1.0
+    brake_in_band: bool = True
+    corner_lookahead_s: float = 0.8
 
     def __post_init__(self) -> None:
         positive = {
@@ -164,6 +179,7 @@ class PlannerParams:
             "brake_accel_m_s2": self.brake_accel_m_s2,
             "brake_latency_s": self.brake_latency_s,
             "brake_overdrive": self.brake_overdrive,
+            "corner_lookahead_s": self.corner_lookahead_s,
         }
         for name, value in non_negative.items():
             if not (np.isfinite(value) and value >= 0.0):

@@ -35,6 +35,7 @@ from coaa_offboard.core.avoidance import (
     ahead_distance,
     avoidance_command,
     closest_obstacles,
+    corridor_distance,
     limit_approach,
     occupied_within,
     sigmoid_speed,
@@ -410,11 +411,23 @@ class Planner:
 
     # ------------------------------------------------------------------ path following
     def _path_target(self, position: Vec) -> Vec | None:
-        """Current path waypoint, advancing past reached ones; None when the path is done."""
+        """Current path waypoint, advancing past reached ones; None when the path is done.
+
+        A corner is cut once the vehicle is within ``corner_lookahead_s`` of flight of it
+        and the known map shows the line to the point after it clear by the A* inflation:
+        the velocity loop lags, so a vehicle that aims at a corner until it is 1.5 m from it
+        overshoots it and the braking envelope has to stop it (measured: 5 m/s down to 2.4 at
+        each corner of a MovingAI random map)."""
+        reach = self.params.corner_lookahead_s * float(np.hypot(*self._velocity))
         while self.path_index < self.path.shape[0]:
             target: Vec = self.path[self.path_index]
             last = self.path_index == self.path.shape[0] - 1
-            if last or float(np.hypot(*(target - position))) > self.path_acceptance_m:
+            if last:
+                return target
+            d = float(np.hypot(*(target - position)))
+            if d > self.path_acceptance_m and not (
+                d <= reach and self._leg_is_clear(position, self.path[self.path_index + 1], 1.0)
+            ):
                 return target
             self.path_index += 1
         return None
@@ -442,13 +455,13 @@ class Planner:
             not segment_is_free(occ, cells[k], cells[k + 1]) for k in range(cells.shape[0] - 1)
         )
 
-    def _leg_is_clear(self, position: Vec, target: Vec) -> bool:
-        """True if a band of ``_LEG_BAND`` times the inflation either side of the straight
-        line to ``target`` crosses no known obstacle cell."""
+    def _leg_is_clear(self, position: Vec, target: Vec, band: float = _LEG_BAND) -> bool:
+        """True if a band of ``band`` times the inflation either side of the straight line
+        to ``target`` crosses no known obstacle cell."""
         spec = self.grid.spec
         origin = np.array([spec.origin_n_m, spec.origin_e_m])
         d = _unit(target - position)
-        side = np.array([-d[1], d[0]]) * (_LEG_BAND * self.inflation_m)
+        side = np.array([-d[1], d[0]]) * (band * self.inflation_m)
         for offset in (np.zeros(2), side, -side):
             a = (position + offset - origin) / spec.resolution_m
             b = (target + offset - origin) / spec.resolution_m
@@ -484,16 +497,27 @@ class Planner:
 
     def _speed_obstacles(self) -> ClosestObstacles | None:
         """The obstacles Eq. 10 reads ahead of the heading, None for the paper's D_1."""
-        return self._near if self.params.speed_limit is SpeedLimit.AHEAD else None
+        return None if self.params.speed_limit is SpeedLimit.CLOSEST else self._near
+
+    def _speed_band_m(self) -> float | None:
+        """Half width of the corridor Eq. 10 reads with ``SpeedLimit.CORRIDOR``."""
+        return self.inflation_m if self.params.speed_limit is SpeedLimit.CORRIDOR else None
+
+    def _speed_distance(self, position: Vec, heading: Vec, obstacles: ClosestObstacles) -> float:
+        """The obstacle distance Eq. 10 reads for ``heading``."""
+        limit = self.params.speed_limit
+        if limit is SpeedLimit.AHEAD:
+            return ahead_distance(self._near, position, heading)
+        if limit is SpeedLimit.CORRIDOR:
+            return corridor_distance(self._near, position, heading, self.inflation_m)
+        return obstacles.d1_m
 
     def _straight_velocity(
         self, position: Vec, target: Vec, stops: bool, obstacles: ClosestObstacles
     ) -> Vec:
         """Straight at ``target`` with the sigmoid speed limit (Eq. 10) and the arrival cap."""
         p = self.params
-        d_speed = obstacles.d1_m
-        if p.speed_limit is SpeedLimit.AHEAD:
-            d_speed = ahead_distance(self._near, position, target - position)
+        d_speed = self._speed_distance(position, target - position, obstacles)
         v_a = min(
             sigmoid_speed(d_speed, p.v_max_m_s, p.d_prox_m, p.sigmoid_k_per_m),
             self._arrival_limit(position, target, stops),
@@ -551,6 +575,7 @@ class Planner:
                     self.params.brake_latency_s,
                     measured_ne_m_s=self._velocity,
                     overdrive=self.params.brake_overdrive,
+                    band_m=self.inflation_m if self.params.brake_in_band else None,
                 )
                 if not np.array_equal(capped, command):
                     command = capped
@@ -746,6 +771,7 @@ class CoaaPlanner(Planner):
             speed_obstacles=self._speed_obstacles(),
             push_obstacles=self._near if p.push_back is PushBack.BALANCED else None,
             push_prox_m=self._push_prox_m(),
+            speed_band_m=self._speed_band_m(),
         )
         self._d1_m = cmd.d1_m
         self._v_a = cmd.speed_limit_m_s

@@ -192,3 +192,47 @@ def test_ahead_distance_reads_obstacles_across_the_way_not_alongside() -> None:
     assert ahead_distance(ahead, here, np.zeros(2)) == float("inf")
     # The paper's D_1 would give V_max/2 at 2.5 m abeam; ahead it gives 4.4 m/s.
     assert sigmoid_speed(5.0, V_MAX, D_PROX, 1.0) > 4.4
+
+
+def test_corridor_distance_reads_only_what_lies_in_the_way() -> None:
+    from coaa_offboard.core.avoidance import corridor_distance
+
+    here, north = np.zeros(2), np.array([1.0, 0.0])
+    # A wall alongside at 2.5 m, however long, is never met by a 0.9 m disc.
+    wall = _obs(*[(float(s), 2.5) for s in np.arange(-5.0, 10.5, 0.5)])
+    assert corridor_distance(wall, here, north, 0.9) == float("inf")
+    # Straight ahead: the disc touches it 0.9 m short of it; 0.5 m off the line, sooner
+    # than the centre would pass it by sqrt(0.9^2 - 0.5^2).
+    assert np.isclose(corridor_distance(_obs((6.0, 0.0)), here, north, 0.9), 5.1)
+    off = corridor_distance(_obs((6.0, 0.5)), here, north, 0.9)
+    assert np.isclose(off, 6.0 - np.sqrt(0.9**2 - 0.5**2))
+    assert corridor_distance(_obs((-6.0, 0.0)), here, north, 0.9) == float("inf")  # behind
+    assert corridor_distance(_obs((0.3, 0.0)), here, north, 0.9) == 0.0  # already touching
+    assert corridor_distance(wall, here, np.zeros(2), 0.9) == float("inf")
+
+
+def test_limit_approach_in_band_ignores_a_wall_the_vehicle_flies_past() -> None:
+    """5 m/s north past a wall 2.5 m east: each wall cell taken as a wall square to the line
+    to it caps the flight below 4.5 m/s and pushes it off the wall; with ``band_m`` only
+    the cells the vehicle would meet braking straight count, and an obstacle in the way is
+    still braked for."""
+    from coaa_offboard.core.avoidance import braking_speed, limit_approach
+
+    wall = _obs(*[(float(s), 2.5) for s in np.arange(-5.0, 10.5, 0.5)])
+    v = np.array([5.0, 0.0])
+    every = limit_approach(v, np.zeros(2), wall, 0.72, 2.5, 0.5)
+    assert every[0] < 4.5 and every[1] < -0.3
+    banded = limit_approach(v, np.zeros(2), wall, 0.72, 2.5, 0.5, measured_ne_m_s=v, band_m=0.9)
+    assert np.array_equal(banded, v)
+    ahead = _obs((4.0, 0.3))
+    capped = limit_approach(v, np.zeros(2), ahead, 0.72, 2.5, 0.5, measured_ne_m_s=v, band_m=0.9)
+    assert capped[0] < braking_speed(4.0 - 0.72, 2.5, 0.5) + 0.5
+    # The vehicle still drifting east towards the wall at 2 m/s: the cells it would meet
+    # along its own velocity count even though the command points away from them.
+    drift = np.array([1.0, 2.0])
+    near_wall = _obs(*[(float(s), 1.5) for s in np.arange(-5.0, 10.5, 0.5)])
+    slowed = limit_approach(
+        np.array([5.0, 1.0]), np.zeros(2), near_wall, 0.72, 2.5, 0.5,
+        measured_ne_m_s=drift, band_m=0.9,
+    )  # fmt: skip
+    assert slowed[1] < 1.0

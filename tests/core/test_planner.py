@@ -207,7 +207,7 @@ def test_pass_through_waypoint_is_reached_not_orbited() -> None:
     assert _time_to_first_waypoint(100.0) >= 20.0  # the defect the cap fixes
 
 
-def test_speed_limit_ahead_is_faster_than_the_papers_in_a_corridor() -> None:
+def test_speed_limits_ahead_and_corridor_are_faster_than_the_papers_in_a_corridor() -> None:
     """A straight corridor 5 m wide: Eq. 10 on D_1 caps the speed near V_max/2 all along;
     on the distance ahead the vehicle flies it near V_max, and no closer to the walls."""
     from coaa_offboard.core.params import SpeedLimit
@@ -217,10 +217,12 @@ def test_speed_limit_ahead_is_faster_than_the_papers_in_a_corridor() -> None:
     walls = (np.abs(np.abs(e) - 2.75) < 0.25) & (n > -5.0) & (n < 40.0)
     world = _world(walls, (35.0, 0.0))
     times = {}
-    for mode in (SpeedLimit.CLOSEST, SpeedLimit.AHEAD):
+    for mode in (SpeedLimit.CLOSEST, SpeedLimit.AHEAD, SpeedLimit.CORRIDOR):
         planner = CoaaPlanner(PlannerParams(speed_limit=mode), _grid(), [Waypoint(35.0, 0.0)])
         traj, min_clear = _fly(planner, world)
         assert planner.done
         assert min_clear > 2.0
         times[mode] = traj.shape[0] * planner.params.dt_s
     assert times[SpeedLimit.AHEAD] < 0.7 * times[SpeedLimit.CLOSEST]
+    # The walls alongside slow the ``AHEAD`` reading (2 x 2.5 m: 4.4 m/s), not the corridor's.
+    assert times[SpeedLimit.CORRIDOR] < 0.95 * times[SpeedLimit.AHEAD]
