@@ -1,8 +1,14 @@
 """The executor's view of the vehicle: an :class:`Autopilot` Protocol and its MAVSDK 4.x
 implementation (``mavsdk.asyncio``).
 
-Telemetry is kept as a latest-value :class:`Telemetry` snapshot, updated by subscription
-tasks (:meth:`Autopilot.run_telemetry`), so the control loop reads it without awaiting.
+Telemetry is kept as a latest-value :class:`Telemetry` snapshot (:meth:`Autopilot.run_telemetry`),
+so the control loop reads it without awaiting. In :class:`MavsdkAutopilot` the position and
+velocity (LOCAL_POSITION_NED, ~30 Hz) are stored by a native MAVSDK callback on MAVSDK's
+callback thread, stamped there on arrival, and the heading is read from MAVSDK's stored value
+in the same callback: neither wakes the event loop (MAVSDK's asyncio generators wake it once
+per message, ~80 times a second with GLOBAL_POSITION_INT's heading). Mode, armed, in-air and
+STATUSTEXT (about 1 Hz) still come through the asyncio subscriptions. A lock guards the
+snapshot, which both threads replace.
 
 Thread safety: :meth:`MavsdkAutopilot.emergency_hold` is called from the watchdog thread.
 It reads the latest position from, and sends the hold through, the *same* native MAVSDK
@@ -195,6 +201,7 @@ class MavsdkAutopilot:
         self._telemetry_plugin: Any = None
         self._offboard: Any = None
         self._state = Telemetry()
+        self._state_lock = threading.Lock()  # MAVSDK's callback thread and the loop update it
         self._texts: list[str] = []
         self._hold_lock = threading.Lock()
         self._hold_yaw_deg = 0.0
@@ -239,43 +246,56 @@ class MavsdkAutopilot:
 
     async def run_telemetry(self) -> None:
         tel = self._telemetry_plugin
-        async with asyncio.TaskGroup() as tg:
-            tg.create_task(self._follow(tel.subscribe_position_velocity_ned(), self._on_pv))
-            tg.create_task(self._follow(tel.subscribe_heading(), self._on_heading))
-            tg.create_task(self._follow(tel.subscribe_flight_mode(), self._on_mode))
-            tg.create_task(self._follow(tel.subscribe_armed(), self._on_armed))
-            tg.create_task(self._follow(tel.subscribe_in_air(), self._on_in_air))
-            tg.create_task(self._follow(tel.subscribe_status_text(), self._on_text))
+        native = tel._plugin
+        handle = native.subscribe_position_velocity_ned(self._on_pv_native)
+        try:
+            async with asyncio.TaskGroup() as tg:
+                tg.create_task(self._follow(tel.subscribe_flight_mode(), self._on_mode))
+                tg.create_task(self._follow(tel.subscribe_armed(), self._on_armed))
+                tg.create_task(self._follow(tel.subscribe_in_air(), self._on_in_air))
+                tg.create_task(self._follow(tel.subscribe_status_text(), self._on_text))
+        finally:
+            native.unsubscribe_position_velocity_ned(handle)
 
     @staticmethod
     async def _follow(gen: AsyncIterator[Any], fn: Any) -> None:
         async for item in gen:
             fn(item)
 
-    def _on_pv(self, pv: Any) -> None:
-        p, v = pv.position, pv.velocity
-        self._state = replace(
-            self._state,
-            position_ned_m=(p.north_m, p.east_m, p.down_m),
-            velocity_ned_m_s=(v.north_m_s, v.east_m_s, v.down_m_s),
-            updated_s=self._clock(),
-        )
+    def _update(self, **changes: Any) -> None:
+        with self._state_lock:
+            self._state = replace(self._state, **changes)
 
-    def _on_heading(self, h: Any) -> None:
-        self._state = replace(self._state, yaw_deg=float(h.heading_deg))
+    def _on_pv_native(self, pv: Any, _user_data: Any = None) -> None:
+        """On MAVSDK's callback thread, once per LOCAL_POSITION_NED: store the sample with
+        its arrival time and MAVSDK's latest heading (from GLOBAL_POSITION_INT)."""
+        now = self._clock()
+        p, v = pv.position, pv.velocity
+        changes: dict[str, Any] = {
+            "position_ned_m": (p.north_m, p.east_m, p.down_m),
+            "velocity_ned_m_s": (v.north_m_s, v.east_m_s, v.down_m_s),
+            "updated_s": now,
+        }
+        try:
+            heading = float(self._telemetry_plugin._plugin.heading().heading_deg)
+        except Exception:  # a missing heading must not lose the position sample
+            heading = math.nan
+        if math.isfinite(heading):
+            changes["yaw_deg"] = heading
+        self._update(**changes)
 
     def _on_mode(self, m: Any) -> None:
-        self._state = replace(self._state, mode=_mode_of(m))
+        self._update(mode=_mode_of(m))
 
     def _on_armed(self, armed: bool) -> None:
-        self._state = replace(self._state, armed=bool(armed))
+        self._update(armed=bool(armed))
 
     def _on_in_air(self, in_air: bool) -> None:
-        self._state = replace(self._state, in_air=bool(in_air), landed=not in_air)
+        self._update(in_air=bool(in_air), landed=not in_air)
 
     def _on_text(self, t: Any) -> None:
         self._texts.append(str(t.text))
-        self._state = replace(self._state, last_statustext=str(t.text))
+        self._update(last_statustext=str(t.text))
         _log.info("autopilot: %s", t.text)
 
     async def wait_healthy(self, timeout_s: float) -> None:

@@ -9,6 +9,12 @@ from this thread is as safe). MAVSDK then re-sends the hold instead of the stale
 
 The trip is latched until the loop feeds again; the loop then learns how long it was
 frozen from :meth:`take_trip` and decides whether to resume or abort.
+
+The thread does not poll: while armed it sleeps until the moment the newest feed would go
+stale (``last feed + deadline_s``), looks again and trips if no feed came meanwhile. Fed at
+20 Hz with a 150 ms deadline it wakes about 7 times a second instead of 100, and it trips
+within about a millisecond of the deadline instead of up to one poll period after it.
+:meth:`arm`, :meth:`stop` and the feed that ends a trip wake it at once.
 """
 
 from __future__ import annotations
@@ -52,7 +58,8 @@ class CommandWatchdog:
         Called on the watchdog thread when the deadline is missed (must be thread-safe
         and quick).
     poll_s
-        How often the thread checks [s].
+        How long the thread sleeps when there is no deadline to watch (disarmed, or a trip
+        that the loop has not ended yet) [s]; :meth:`arm` wakes it early.
     clock
         Monotonic clock [s]; the same one the loop's feeds are measured with.
     """
@@ -62,7 +69,7 @@ class CommandWatchdog:
         deadline_s: float,
         on_trip: Callable[[], None],
         *,
-        poll_s: float = 0.01,
+        poll_s: float = 0.25,
         clock: Callable[[], float] = time.monotonic,
     ) -> None:
         if deadline_s <= 0.0 or poll_s <= 0.0:
@@ -78,6 +85,7 @@ class CommandWatchdog:
         self._finished: list[Trip] = []
         self._trips: list[Trip] = []
         self._stop = threading.Event()
+        self._wake = threading.Event()
         self._thread: threading.Thread | None = None
 
     # -- loop side -------------------------------------------------------------------
@@ -88,6 +96,7 @@ class CommandWatchdog:
 
     def stop(self) -> None:
         self._stop.set()
+        self._wake.set()
         if self._thread is not None:
             self._thread.join(timeout=2.0)
             self._thread = None
@@ -97,6 +106,7 @@ class CommandWatchdog:
         with self._lock:
             self._last_fresh_s = self._clock()
             self._armed = True
+        self._wake.set()
 
     def disarm(self) -> None:
         """Stop watching (before a mode change, at the end)."""
@@ -113,6 +123,7 @@ class CommandWatchdog:
                 self._finished.append(done)
                 self._trips[-1] = done
                 self._current = None
+                self._wake.set()  # watch the new deadline now, not after a poll_s sleep
 
     def take_trip(self) -> Trip | None:
         """The oldest trip the loop has not seen yet (finished by a feed), or None."""
@@ -142,21 +153,25 @@ class CommandWatchdog:
 
     # -- watchdog thread -------------------------------------------------------------
     def _run(self) -> None:
-        while not self._stop.wait(self._poll_s):
+        while not self._stop.is_set():
+            self._wake.clear()  # before looking: an arm() from now on ends the sleep below
             with self._lock:
-                due = (
-                    self._armed
-                    and self._current is None
-                    and self._clock() - self._last_fresh_s > self.deadline_s
-                )
+                watching = self._armed and self._current is None
+                left_s = self._last_fresh_s + self.deadline_s - self._clock()
                 last = self._last_fresh_s
-            if not due:
+            if watching and left_s < 0.0:
+                self._trip(last)
                 continue
-            try:
-                self._on_trip()
-            except Exception:  # the thread must survive; the loop sees the trip anyway
-                _log.exception("watchdog hold failed")
-            with self._lock:
-                trip = Trip(last, self._clock())
-                self._current = trip
-                self._trips.append(trip)
+            # Until the newest feed goes stale (a feed meanwhile moves that moment on; the
+            # next look sees it); 1 ms more, so that the look after a timely wake-up trips.
+            self._wake.wait(min(left_s + 0.001, self.deadline_s) if watching else self._poll_s)
+
+    def _trip(self, last_fresh_s: float) -> None:
+        try:
+            self._on_trip()
+        except Exception:  # the thread must survive; the loop sees the trip anyway
+            _log.exception("watchdog hold failed")
+        with self._lock:
+            trip = Trip(last_fresh_s, self._clock())
+            self._current = trip
+            self._trips.append(trip)

@@ -79,3 +79,60 @@ def test_a_failing_hold_does_not_kill_the_thread() -> None:
 def test_rejects_bad_deadline() -> None:
     with pytest.raises(ValueError):
         CommandWatchdog(0.0, lambda: None)
+
+
+def _thread_clock() -> tuple[list[float], object]:
+    """time.monotonic that records the calls made from any thread but the caller's."""
+    main = threading.get_ident()
+    calls: list[float] = []
+
+    def clock() -> float:
+        now = time.monotonic()
+        if threading.get_ident() != main:
+            calls.append(now)
+        return now
+
+    return calls, clock
+
+
+def test_fed_watchdog_sleeps_until_the_deadline_instead_of_polling() -> None:
+    looks, clock = _thread_clock()
+    wd = CommandWatchdog(0.1, lambda: None, poll_s=0.005, clock=clock)  # type: ignore[arg-type]
+    wd.start()
+    try:
+        wd.arm()
+        time.sleep(0.05)
+        looks.clear()
+        t0 = time.monotonic()
+        while time.monotonic() - t0 < 0.6:  # fed every 20 ms for 0.6 s
+            wd.feed()
+            time.sleep(0.02)
+        n_looks = len(looks)
+    finally:
+        wd.stop()
+    assert not wd.trips
+    # One look per deadline (6) plus slack for late wake-ups; polling every 5 ms gave 120.
+    assert n_looks <= 20, n_looks
+
+
+def test_arm_and_the_feed_that_ends_a_trip_wake_a_long_sleep() -> None:
+    held: list[float] = []
+    wd = CommandWatchdog(0.05, lambda: held.append(time.monotonic()), poll_s=30.0)
+    wd.start()
+    try:
+        time.sleep(0.05)  # the thread is in its 30 s disarmed sleep
+        t_arm = time.monotonic()
+        wd.arm()
+        deadline = t_arm + 2.0
+        while not held and time.monotonic() < deadline:
+            time.sleep(0.005)
+        assert held and held[0] - t_arm < 1.0
+        time.sleep(0.05)  # tripped: the thread sleeps poll_s until the loop feeds
+        wd.feed()  # the loop resumes ...
+        t_feed = time.monotonic()
+        while len(held) < 2 and time.monotonic() < t_feed + 2.0:
+            time.sleep(0.005)  # ... and freezes again at once: no feed after this one
+        assert len(held) == 2 and held[1] - t_feed < 1.0
+    finally:
+        wd.stop()
+    assert [t.resumed_s is not None for t in wd.trips] == [True, False]
