@@ -6,7 +6,8 @@ status are latest-value (a message replaced before the worker got to it is count
 superseded, the newest always goes out); events are kept in a bounded queue (the oldest are
 dropped and counted when it is full). A slow or stuck subscriber therefore costs the control
 loop nothing: at worst telemetry is dropped. State, command and planner messages that no
-subscriber matches are not even encoded (counted as ``unmatched``); events always go out.
+subscriber matches are not even handed to the worker (counted as ``unmatched``; the check is
+Zenoh's matching status, ~1 us); events always go out.
 
 :class:`StatusQueryable` answers ``z_get`` on ``coaa/<vehicle>/status`` and
 ``coaa/<vehicle>/map`` with the latest snapshot the app handed to it.
@@ -127,10 +128,20 @@ class TelemetryPublisher:
         }
 
     def _submit(self, topic: str, msg: Mapping[str, Any]) -> None:
+        # Checked here rather than only on the worker: with nobody listening (the usual
+        # case in a flight without a ground station) the worker is not woken at all.
+        unmatched = topic != EVENTS and not has_subscribers(self._publishers[topic])
         with self._cond:
             if self._closing:
                 return
             s = self._stats
+            if unmatched:
+                self._seq[topic] += 1  # seq counts submissions, as for a published one
+                self._stats = TelemetryStats(
+                    s.submitted + 1, s.published, s.superseded,
+                    s.dropped_events, s.errors, s.unmatched + 1,
+                )  # fmt: skip
+                return
             stamped = self._stamp(topic, msg)
             superseded = dropped = 0
             if topic == EVENTS:

@@ -108,6 +108,20 @@ def test_unmatched_telemetry_is_not_encoded_but_events_are_sent(endpoint: str) -
     assert (stats.submitted, stats.unmatched, stats.published) == (2, 1, 1)
 
 
+def test_unmatched_telemetry_is_counted_at_submission_without_the_worker(endpoint: str) -> None:
+    """With nobody listening a latest-value message is counted as unmatched on the caller's
+    side at once: nothing waits in a slot, so none is superseded, and the worker is idle."""
+    from coaa_offboard.zenoh_io.config import loopback_config
+
+    with zenoh.open(loopback_config(listen=(endpoint,))) as alone:
+        tel = TelemetryPublisher(alone, "uav1")
+        for k in range(100):
+            tel.publish_command({"k": k})
+        stats = tel.stats()  # no flush: the figures are final already
+        tel.close()
+    assert (stats.submitted, stats.unmatched, stats.superseded, stats.published) == (100, 100, 0, 0)
+
+
 def test_bad_message_counted_not_fatal(peer_pair: Pair, wait: Wait) -> None:
     a, b = peer_pair
     got, _sub = _collect(b, "coaa/uav1/events")
