@@ -35,6 +35,9 @@ from coaa_offboard.sim.vehicle import VehicleState
 
 LOOPBACK = "127.0.0.1"
 T = TypeVar("T")
+# Longest sleep of the thread: the mode logic's messages (STATUSTEXT, a failsafe) wait at
+# most this long for the next wake-up; the default streams wake it every 20 ms anyway.
+MAX_SLEEP_S = 0.02
 
 
 @dataclass
@@ -71,6 +74,7 @@ class MockAutopilot:
         self._pending_faults: list[Fault] = []
         self._position_restore_s: float | None = None
         self._error: BaseException | None = None
+        self.wakeups = 0  # loop iterations of the thread (a diagnostic)
 
     # -- lifecycle ------------------------------------------------------------------
 
@@ -173,9 +177,17 @@ class MockAutopilot:
 
     @property
     def vehicle_state(self) -> VehicleState:
-        """True vehicle state (NED about ``config.home``; ground at z = 0)."""
-        state: VehicleState = self._read(lambda c: c.state)
-        return state
+        """True vehicle state now (NED about ``config.home``; ground at z = 0).
+
+        The model is advanced to the current time first, so the state is not as old as the
+        thread's last wake-up (up to ``MAX_SLEEP_S``)."""
+
+        def now(core: AutopilotCore) -> VehicleState:
+            core.advance(time.monotonic())
+            state: VehicleState = core.state
+            return state
+
+        return self._read(now)
 
     @property
     def position_ned_m(self) -> np.ndarray[Any, np.dtype[np.float64]]:
@@ -342,27 +354,28 @@ class MockAutopilot:
             raise
 
     def _loop(self) -> None:
+        """Wake when a datagram arrives, a stream message is due, a delayed datagram is
+        released, or after ``MAX_SLEEP_S``; step the model to now (in physics-rate
+        sub-steps) every time. PX4 SITL's streams are on a fixed schedule, so waking for
+        them rather than at the physics rate changes no message time, and the model's
+        integration step stays ``1 / physics_rate_hz``: 50-80 wake-ups a second instead of
+        200 plus one per datagram."""
         core = self._core_or_raise()
         selector = selectors.DefaultSelector()
         for link in self._links:
             selector.register(link.sock, selectors.EVENT_READ, link)
-        period = 1.0 / self.config.physics_rate_hz
-        next_tick = self._t0
         try:
             while not self._stop.is_set():
                 now = time.monotonic()
+                self.wakeups += 1
                 with self._lock:
                     self._receive(now)
                     self._deliver_inbound(core, now)
-                    if now >= next_tick:
-                        self._scheduled_faults(now)
-                        core.step(now)
-                        next_tick += period
-                        if next_tick < now:
-                            next_tick = now + period
+                    self._scheduled_faults(now)
+                    core.step(now)
                     self._send(core, now)
-                timeout = max(0.0, min(next_tick, self._next_release()) - time.monotonic())
-                selector.select(timeout)
+                    wake_s = min(core.next_stream_s(), self._next_release(), now + MAX_SLEEP_S)
+                selector.select(max(0.0, wake_s - time.monotonic()))
         finally:
             selector.close()
 

@@ -355,6 +355,12 @@ class AutopilotCore:
 
     def step(self, now_s: float) -> None:
         """Advance physics and logic to ``now_s`` and emit the streams that are due."""
+        self.advance(now_s)
+        self._emit_streams()
+
+    def advance(self, now_s: float) -> None:
+        """Advance physics and logic to ``now_s`` (sub-steps of at most one physics
+        period) without emitting streams; what the logic sends waits in the outbox."""
         while self._t < now_s - 1e-9:
             dt = min(self._dt, now_s - self._t)
             self._update_logic()
@@ -364,7 +370,12 @@ class AutopilotCore:
             self._update_attitude(dt)
         self._t = max(self._t, now_s)
         self._update_logic()
-        self._emit_streams()
+
+    def next_stream_s(self) -> float:
+        """When the next periodic message is due, on the caller's clock [s] (inf if none)."""
+        return min(
+            (s.next_s for s in self._streams.values() if s.interval_s > 0.0), default=math.inf
+        )
 
     def _limits(self) -> AutoLimits:
         p = self.params

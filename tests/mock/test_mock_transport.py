@@ -94,6 +94,27 @@ def test_streams_come_from_the_local_port_as_sysid_1() -> None:
         assert {"SYS_STATUS", "GLOBAL_POSITION_INT", "LOCAL_POSITION_NED", "ATTITUDE"} <= kinds
 
 
+def test_thread_wakes_for_streams_not_at_the_physics_rate() -> None:
+    """The thread sleeps until the next stream message is due (or a datagram comes): the
+    streams keep their rates, the model keeps its 200 Hz sub-steps, and it wakes far less
+    often than 200 times a second; the true state is advanced to the time it is read."""
+    with mock_with_peers() as (px4, peer, _):
+        assert peer.wait_for("LOCAL_POSITION_NED", 3.0) is not None
+        w0, t0 = px4.wakeups, time.monotonic()
+        msgs = peer.recv(2.0)
+        per_s = (px4.wakeups - w0) / (time.monotonic() - t0)
+        counts = {
+            k: sum(1 for m in msgs if m.get_type() == k) for k in ("ATTITUDE", "LOCAL_POSITION_NED")
+        }
+        t_read = time.monotonic()
+        state = px4.vehicle_state
+    # 50 Hz and 30 Hz streams: one wake-up each, where they coincide one for both.
+    assert per_s < 100.0, per_s
+    assert 0.9 * 100 <= counts["ATTITUDE"] <= 1.1 * 100, counts
+    assert 0.9 * 60 <= counts["LOCAL_POSITION_NED"] <= 1.1 * 60, counts
+    assert t_read <= state.t_s <= time.monotonic()
+
+
 def test_command_is_acked_on_the_link_it_came_from() -> None:
     with mock_with_peers(gcs=True) as (px4, onboard, ground):
         assert ground.wait_for("HEARTBEAT", 3.0) is not None
