@@ -6,6 +6,11 @@ autopilot's Python API (:class:`MockPoseSource`), or from any MAVLink autopilot'
 ray-casts the ground-truth world with :func:`coaa_offboard.sim.rangefinder.simulate_scan`
 and publishes the scan with :class:`coaa_offboard.zenoh_io.bridge.ScanPublisher`.
 
+Each scan's ``timestamp_s`` is the time the pose was read, in seconds since the UNIX epoch
+(``time.time``, CLOCK_REALTIME), as a real rangefinder driver stamps its scans (a ROS
+``LaserScan`` header, a lidar SDK's system time): any process, on this machine or another
+one synchronised to it, can compare it with its own clock (docs/zenoh.md, *Timestamps*).
+
 Frames: the vehicle's local NED origin is the take-off point, which the mission files put at
 the world's ``start``; the world frame is therefore ``vehicle NED + world.start``.
 
@@ -21,7 +26,7 @@ import math
 import sys
 import threading
 import time
-from collections.abc import Iterator, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Protocol
@@ -121,6 +126,8 @@ class RangefinderNode:
         Noise seed.
     offset_ne_m
         World position of the vehicle's NED origin [m]; default ``world.start``.
+    clock
+        The scans' ``timestamp_s`` [s]; default UNIX time (``time.time``).
     """
 
     def __init__(
@@ -132,6 +139,7 @@ class RangefinderNode:
         *,
         seed: int = 0,
         offset_ne_m: tuple[float, float] | None = None,
+        clock: Callable[[], float] = time.time,
     ) -> None:
         self.world = world
         self._pose = pose
@@ -143,7 +151,7 @@ class RangefinderNode:
         self._paused = threading.Event()
         self._thread: threading.Thread | None = None
         self.published = 0
-        self._t0 = time.monotonic()
+        self._clock = clock
 
     def start(self) -> RangefinderNode:
         self._thread = threading.Thread(target=self._run, name="sim-rangefinder", daemon=True)
@@ -165,6 +173,7 @@ class RangefinderNode:
 
     def scan_once(self) -> bool:
         """Cast and publish one scan; False when the pose is unknown."""
+        t_s = self._clock()
         pose = self._pose.pose()
         if pose is None:
             return False
@@ -175,7 +184,7 @@ class RangefinderNode:
             e + self.offset_ne_m[1],
             yaw,
             self.params,
-            time.monotonic() - self._t0,
+            t_s,
             self._rng,
         )
         self._sink.publish(scan)

@@ -174,6 +174,7 @@ def test_beam_limit_is_inclusive(make_scan: ScanFactory) -> None:
 BAD_FIELDS = [
     (16, math.nan, "timestamp_s"),
     (16, -1.0, "timestamp_s"),
+    (16, 2e11, "timestamp_s"),  # past 1e11 s: neither UNIX time nor a boot clock
     (24, math.inf, "angle_min_rad"),
     (24, 100.0, "angle_min_rad"),
     (32, math.nan, "angle_increment_rad"),
