@@ -39,7 +39,7 @@ apps with SIGINT (they hold and write ``summary.json``), then the workers, then 
   ``app``. The same rule with only the time when *every* CPU was stalled (what one
   unpinned canary sees) is reported next to it as ``cause_all_cpus``.
 - **Scan-to-setpoint latency**: the worker records ``time.monotonic()`` when it publishes each
-  scan (the scan's payload ``timestamp_s`` is on the same clock, offset by the node's start).
+  scan (the scan's payload ``timestamp_s`` is UNIX time, ``time.time()``, read just before).
   The app's log times are ``time.monotonic()`` too (one system-wide clock). The app's loop is
   pipelined: the tick that collects planner output ``i`` (a ``planner`` log line at ``T_i``)
   starts step ``i+1`` with the newest scan, and that step's command is sent at the first
@@ -58,7 +58,6 @@ reaped before the next N (also on Ctrl-C / SIGTERM); workers also exit by themse
 from __future__ import annotations
 
 import argparse
-import asyncio
 import contextlib
 import itertools
 import json
@@ -522,6 +521,13 @@ def _worker_main(argv: Sequence[str]) -> int:
     return 0
 
 
+def sim_origin(mission: Any) -> Any:
+    """Where the bench's simulated vehicle takes off, as ``make_mission_planner``'s origin:
+    the mock's home (``mission.sim_home``) for a geodetic mission, so that one without a
+    ``home`` is placed as the app places it about the vehicle's home; None for local_ned."""
+    return mission.sim_home if mission.frame == "geodetic" else None
+
+
 def _warm_main(argv: Sequence[str]) -> int:
     """Fill numba's on-disk cache (EDT, danger layers, A*) and run two planner steps, so
     N apps starting together load compiled code instead of all compiling it at once."""
@@ -545,7 +551,7 @@ def _warm_main(argv: Sequence[str]) -> int:
         params = RangefinderParams(range_max_m=mission.planner.r_obs_m)
         rng = np.random.default_rng(0)
         scan = simulate_scan(world, world.start[0], world.start[1], 0.0, params, 0.0, rng)
-        planner = make_mission_planner(mission, NOMINAL_RATE_HZ)
+        planner = make_mission_planner(mission, NOMINAL_RATE_HZ, origin=sim_origin(mission))
         for k in range(2):
             planner.step(VehicleState2D(np.zeros(2), np.zeros(2), 0.0), scan, 0.05 * k)
     return 0
@@ -1012,14 +1018,13 @@ def run_fleet(
 
 # ------------------------------------------------------------------- scan messages
 def scan_messages(n_beams: int, count: int, rate_hz: float) -> dict[str, Any]:
-    """:mod:`coaa_offboard.zenoh_io.scan_bench` through a router: client -> router -> client."""
+    """:func:`coaa_offboard.zenoh_io.scan_bench.measure` through a router: client -> router
+    -> client."""
     import zenoh
 
     from coaa_offboard.zenoh_io import scan_bench
-    from coaa_offboard.zenoh_io.codec import encode_scan
     from coaa_offboard.zenoh_io.config import loopback_config
 
-    size = len(encode_scan(scan_bench._scan(n_beams, 0.0)))
     with _router() as (_r, endpoint):
         client = loopback_config(mode="client", connect=(endpoint,))
         with zenoh.open(client) as a, zenoh.open(client) as b:
@@ -1028,28 +1033,8 @@ def scan_messages(n_beams: int, count: int, rate_hz: float) -> dict[str, Any]:
                 if time.monotonic() > t_end:
                     raise RuntimeError(f"scan bench: clients did not reach router {endpoint}")
                 time.sleep(0.01)
-            lat = np.array(asyncio.run(scan_bench._latency(a, b, n_beams, count, rate_hz)))
-            got, elapsed, t_sent = scan_bench._throughput(a, b, n_beams, count * 5)
-    us = lat * 1e6
-    return {
-        "path": "client -> router -> client (tcp/127.0.0.1)",
-        "beams": n_beams,
-        "bytes": size,
-        "latency_us": {
-            "p50": round(float(np.percentile(us, 50)), 1) if us.size else None,
-            "p99": round(float(np.percentile(us, 99)), 1) if us.size else None,
-            "max": round(float(us.max()), 1) if us.size else None,
-            "count": int(us.size),
-            "rate_hz": rate_hz,
-        },
-        "throughput": {
-            "sent": count * 5,
-            "received": got,
-            "send_s": round(t_sent, 4),
-            "scans_per_s": round(got / elapsed) if elapsed > 0 else None,
-            "mb_per_s": round(got * size / elapsed / 1e6, 1) if elapsed > 0 else None,
-        },
-    }
+            res = scan_bench.measure(a, b, n_beams=n_beams, count=count, rate_hz=rate_hz)
+    return {"path": "client -> router -> client (tcp/127.0.0.1)", **res.as_dict()}
 
 
 # ------------------------------------------------------------------------- CLI
@@ -1098,6 +1083,21 @@ def run(args: argparse.Namespace) -> int:
     sizes = _sizes(args.vehicles)
     if not args.mission.is_file():
         print(f"coaa-bench fleet: {args.mission}: mission file not found", file=sys.stderr)
+        return 2
+    from coaa_offboard.errors import MissionError
+    from coaa_offboard.mission import load_mission
+
+    try:
+        mission = load_mission(args.mission)
+    except MissionError as exc:
+        print(f"coaa-bench fleet: {exc}", file=sys.stderr)
+        return 2
+    if mission.sim is None:
+        print(
+            f"coaa-bench fleet: {args.mission}: sim: expected a sim section with the world "
+            "(the bench simulates every vehicle)",
+            file=sys.stderr,
+        )
         return 2
     old = signal.signal(signal.SIGTERM, _on_sigterm)
     own_dir = args.keep is None

@@ -295,3 +295,33 @@ def test_fleet_one_vehicle(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -
 
     assert not any(_alive(pid) for pid in v["pids"].values())
     assert _children_of(os.getpid()) == []
+
+
+MISSIONS = Path(__file__).resolve().parents[2] / "missions"
+
+
+def test_numba_warm_up_takes_a_geodetic_mission_without_home() -> None:
+    """The warm-up builds the planner about the simulated vehicle's home (sim.home), as the
+    app does about the mock's home; without an origin the conversion has no centre."""
+    from coaa_offboard.app.executor import mission_waypoints
+    from coaa_offboard.mission import load_mission
+
+    path = MISSIONS / "geodetic_no_home.yaml"
+    mission = load_mission(path)
+    assert mission.home is None and mission.sim is not None
+    origin = fleet_bench.sim_origin(mission)
+    assert origin == mission.sim.home
+    first = mission_waypoints(mission, origin)[0]
+    assert (first.north_m, first.east_m) == pytest.approx((24.85, 76.25), abs=0.5)
+    assert fleet_bench._warm_main(["--mission", str(path)]) == 0
+    assert fleet_bench.sim_origin(load_mission(MISSIONS / "random_blocks.yaml")) is None
+
+
+def test_a_mission_without_a_sim_world_exits_2_before_starting_anything(
+    capsys: pytest.CaptureFixture[str],
+) -> None:
+    parser = argparse.ArgumentParser()
+    fleet_bench.add_arguments(parser)
+    args = parser.parse_args(["--mission", str(MISSIONS / "estate_route.plan"), "--vehicles", "1"])
+    assert fleet_bench.run(args) == 2
+    assert "sim: expected a sim section" in capsys.readouterr().err
