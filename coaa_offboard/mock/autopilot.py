@@ -369,8 +369,7 @@ class MockAutopilot:
                 now = time.monotonic()
                 self.wakeups += 1
                 with self._lock:
-                    self._receive(now)
-                    self._deliver_inbound(core, now)
+                    self._deliver_inbound(core, now, self._receive(now))
                     self._scheduled_faults(now)
                     core.step(now)
                     self._send(core, now)
@@ -379,7 +378,10 @@ class MockAutopilot:
         finally:
             selector.close()
 
-    def _receive(self, now: float) -> None:
+    def _receive(self, now: float) -> list[tuple[_Link, bytes]]:
+        """Read every waiting datagram; those an unimpaired link passes at once are
+        returned (the rest go through the link's impairment queue)."""
+        direct: list[tuple[_Link, bytes]] = []
         for link in self._links:
             while True:
                 try:
@@ -388,32 +390,52 @@ class MockAutopilot:
                     break
                 except OSError:
                     break  # e.g. ICMP port unreachable reported on the socket
-                link.inbound.offer(data, now)
+                if link.inbound.transparent(now):
+                    direct.append((link, data))
+                else:
+                    link.inbound.offer(data, now)
+        return direct
 
-    def _deliver_inbound(self, core: AutopilotCore, now: float) -> None:
+    def _deliver_inbound(
+        self, core: AutopilotCore, now: float, direct: list[tuple[_Link, bytes]]
+    ) -> None:
+        for link, data in direct:
+            self._parse(core, link, data, now)
         for link in self._links:
             for data in link.inbound.due(now):
-                link.datagrams_in += 1
-                for msg in link.parser.parse_buffer(data) or ():
-                    if msg.get_type() == "BAD_DATA":
-                        continue
-                    core.receive(msg, now, link.index)
+                self._parse(core, link, data, now)
+
+    @staticmethod
+    def _parse(core: AutopilotCore, link: _Link, data: bytes, now: float) -> None:
+        link.datagrams_in += 1
+        for msg in link.parser.parse_buffer(data) or ():
+            if msg.get_type() == "BAD_DATA":
+                continue
+            core.receive(msg, now, link.index)
 
     def _send(self, core: AutopilotCore, now: float) -> None:
+        # One MAVLink message per datagram, as PX4's UDP link sends them.
         for out in core.pop_outgoing():
             for link in self._links:
                 if out.link is not None and out.link != link.index:
                     continue
                 buf = out.msg.pack(link.encoder)
                 link.encoder.seq = (link.encoder.seq + 1) % 256
-                link.outbound.offer(buf, now)
+                if link.outbound.transparent(now):
+                    self._sendto(link, buf)
+                else:
+                    link.outbound.offer(buf, now)
         for link in self._links:
             for buf in link.outbound.due(now):
-                try:
-                    link.sock.sendto(buf, link.remote)
-                    link.datagrams_out += 1
-                except OSError:
-                    pass  # nobody listening yet: PX4 keeps streaming regardless
+                self._sendto(link, buf)
+
+    @staticmethod
+    def _sendto(link: _Link, buf: bytes) -> None:
+        try:
+            link.sock.sendto(buf, link.remote)
+            link.datagrams_out += 1
+        except OSError:
+            pass  # nobody listening yet: PX4 keeps streaming regardless
 
     def _next_release(self) -> float:
         pending = [

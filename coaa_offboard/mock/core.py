@@ -14,7 +14,6 @@ import math
 from dataclasses import dataclass
 from typing import Any
 
-import numpy as np
 from pymavlink.dialects.v20 import common as mavlink
 
 from coaa_offboard.mock.config import MockConfig
@@ -219,7 +218,8 @@ class AutopilotCore:
         self._battery_warned = 0  # 0 ok, 1 low, 2 critical, 3 emergency
 
         # Attitude derived from the acceleration.
-        self._acc_f = np.zeros(3)
+        self._acc_f = [0.0, 0.0, 0.0]  # plain floats: updated every physics sub-step
+        self._alpha_dt = (-1.0, 0.0)  # (dt, 1 - exp(-dt / 0.05)) of the last sub-step
         self._att = (0.0, 0.0, self._state.yaw_rad)
         self._att_rates = (0.0, 0.0, 0.0)
 
@@ -463,9 +463,14 @@ class AutopilotCore:
     def _update_attitude(self, dt: float) -> None:
         """Roll and pitch of the thrust vector that produces the acceleration."""
         s = self._state
-        alpha = 1.0 - math.exp(-dt / 0.05)
-        self._acc_f += alpha * (s.acceleration_ned_m_s2 - self._acc_f)
-        a_n, a_e, a_d = (float(x) for x in self._acc_f)
+        if dt != self._alpha_dt[0]:  # nearly always the physics period: computed once
+            self._alpha_dt = (dt, 1.0 - math.exp(-dt / 0.05))
+        alpha = self._alpha_dt[1]
+        acc = s.acceleration_ned_m_s2.tolist()
+        f = self._acc_f
+        a_n = f[0] = f[0] + alpha * (acc[0] - f[0])
+        a_e = f[1] = f[1] + alpha * (acc[1] - f[1])
+        a_d = f[2] = f[2] + alpha * (acc[2] - f[2])
         yaw = s.yaw_rad
         up = max(GRAVITY_M_S2 - a_d, 0.1) if self.armed and not s.on_ground else GRAVITY_M_S2
         if not self.armed or s.on_ground:

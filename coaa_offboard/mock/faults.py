@@ -147,6 +147,16 @@ class LinkImpairment:
         self._seq += 1
         heapq.heappush(self._queue, _Queued(now_s + self.latency_s, self._seq, payload))
 
+    def transparent(self, now_s: float) -> bool:
+        """No outage, loss or latency and nothing queued: a datagram offered now would be
+        due at once, unchanged (the caller may skip the queue)."""
+        return (
+            not self._queue
+            and self.latency_s == 0.0
+            and self.loss_fraction == 0.0
+            and not self.link_down(now_s)
+        )
+
     def next_release_s(self) -> float:
         """When the next queued datagram is due (inf when none is queued)."""
         return self._queue[0].release_s if self._queue else float("inf")
