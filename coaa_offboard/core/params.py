@@ -119,6 +119,10 @@ class PlannerParams:
         An A* path's corner is cut once the vehicle is this many seconds of flight from it,
         if the line to the next path point is clear by the A* inflation; 0 aims at each
         corner until within the path acceptance radius [s].
+    state_lead_s
+        The state a tick reads is this old, and its command reaches the vehicle this much
+        later, together: the planner steers from the position carried this far ahead on the
+        measured velocity (the map is still built where the scans were taken) [s].
     brake_in_band
         Brake only for the obstacles the vehicle would meet going straight along its command
         or its velocity, within the A* inflation of either line (``limit_approach``'s
@@ -152,6 +156,7 @@ class PlannerParams:
     brake_overdrive: float = 1.0
     brake_in_band: bool = True
     corner_lookahead_s: float = 0.8
+    state_lead_s: float = 0.0
 
     def __post_init__(self) -> None:
         positive = {
@@ -180,6 +185,7 @@ class PlannerParams:
             "brake_latency_s": self.brake_latency_s,
             "brake_overdrive": self.brake_overdrive,
             "corner_lookahead_s": self.corner_lookahead_s,
+            "state_lead_s": self.state_lead_s,
         }
         for name, value in non_negative.items():
             if not (np.isfinite(value) and value >= 0.0):

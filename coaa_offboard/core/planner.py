@@ -34,6 +34,7 @@ from coaa_offboard.core.avoidance import (
     ClosestObstacles,
     ahead_distance,
     avoidance_command,
+    braking_speed,
     closest_obstacles,
     corridor_distance,
     limit_approach,
@@ -543,15 +544,28 @@ class Planner:
             scan, scan_pose[0], scan_pose[1], scan_pose[2], self.params.r_obs_m
         )
 
+    def _lead(self, state: VehicleState2D) -> Vec:
+        """Where the vehicle will be when this tick's command reaches it: ``state``'s
+        position carried ``state_lead_s`` ahead on its velocity (the link's latency)."""
+        position = np.asarray(state.position_ne_m, dtype=np.float64)
+        if self.params.state_lead_s > 0.0:
+            position = position + self.params.state_lead_s * self._velocity
+        return position
+
     def _arrival_limit(self, position: Vec, target: Vec, stops_there: bool) -> float:
         """Speed cap near a waypoint: to zero at one the vehicle must stop at, to
         ``pass_speed_m_s`` at one it flies through (faster, the lagging vehicle can orbit a
         pass-through waypoint outside its acceptance radius, as measured in the estate)."""
-        gain = self.params.arrival_speed_gain_per_s
+        p = self.params
+        gain = p.arrival_speed_gain_per_s
         if gain <= 0.0:
             return float("inf")
         if stops_there:
-            return gain * float(np.hypot(*(target - position)))
+            d = float(np.hypot(*(target - position)))
+            if p.brake_accel_m_s2 > 0.0:
+                # The braking curve: 0.8/s x distance had the vehicle creep the last metres.
+                return braking_speed(d, p.brake_accel_m_s2, p.brake_latency_s)
+            return gain * d
         wp = self.current_waypoint.ne
         return self.params.pass_speed_m_s + gain * float(np.hypot(*(wp - position)))
 
@@ -673,8 +687,8 @@ class CoaaPlanner(Planner):
         scan_pose: tuple[float, float, float] | None = None,
     ) -> PlannerOutput:
         events_from = len(self.counters.events)
-        position = np.asarray(state.position_ne_m, dtype=np.float64)
         self._velocity = np.asarray(state.velocity_ne_m_s, dtype=np.float64)
+        position = self._lead(state)
         if not self._initialised:
             self.filter.reset(np.asarray(state.velocity_ne_m_s, dtype=np.float64))
             self._best_at_s = now_s
@@ -858,8 +872,8 @@ class ContinuousAStarPlanner(Planner):
         scan_pose: tuple[float, float, float] | None = None,
     ) -> PlannerOutput:
         events_from = len(self.counters.events)
-        position = np.asarray(state.position_ne_m, dtype=np.float64)
         self._velocity = np.asarray(state.velocity_ne_m_s, dtype=np.float64)
+        position = self._lead(state)
         if not self._initialised:
             self.filter.reset(np.asarray(state.velocity_ne_m_s, dtype=np.float64))
             self._initialised = True

@@ -119,3 +119,18 @@ def test_a_path_corner_is_cut_when_the_line_past_it_is_clear() -> None:
         assert aim["success"] and cut["success"]
         assert cut["flight_time_s"] < aim["flight_time_s"] - 3.0, (line, aim, cut)
         assert cut["min_clearance_m"] > 0.4
+
+
+def test_a_state_lead_keeps_a_slow_link_from_touching_obstacles() -> None:
+    """100 ms of state age and 100 ms more before the setpoint arrives: steering from the
+    stale position, the vehicle touched a factory rack (0.24 m clearance against its
+    0.4 m radius); carried 0.1 s ahead on its velocity it does not."""
+    from coaa_offboard.sim.worlds import factory_floor
+
+    slow = SimConfig(Algorithm.COAA, max_time_s=150.0, state_delay_ticks=2, command_delay_ticks=2)
+    world = factory_floor(1)
+    stale = run_mission(world, PlannerParams(), slow)
+    assert stale.collisions > 0  # the defect the lead fixes
+    led = run_mission(world, PlannerParams(state_lead_s=0.1), slow)
+    assert led.success, led.reason
+    assert led.min_clearance_m > 0.4
