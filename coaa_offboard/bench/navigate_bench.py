@@ -7,6 +7,10 @@ Table 1 parameters, the planner knowing nothing at take-off. The oracle is a veh
 knew the map and flew its optimal length at V_max: ``oracle_time_s = optimal_length * C /
 V_max``; ``ratio = flight_time_s / oracle_time_s`` (never below ~1, since V_max is a bound).
 
+``--known-map`` flies the same scenarios with the whole map known at take-off (the truth
+as a prior map, :func:`truth_prior`): what the vehicle's dynamics alone cost against the
+oracle, so the rest of the ratio is the price of not knowing the map.
+
 The map is all there is (MovingAI semantics): the world is built once per map and walled by
 one blocked map cell on every side, so no flight can leave the map to go round it.
 Each flight is given ``10 * oracle + 60`` s of simulated time.
@@ -21,6 +25,7 @@ import argparse
 import json
 import math
 import sys
+import tempfile
 import time
 from collections.abc import Callable, Sequence
 from pathlib import Path
@@ -29,6 +34,7 @@ from typing import Any
 import numpy as np
 
 from coaa_offboard.app.warmup import warm_up_kernels
+from coaa_offboard.core.grid import OccupancyGrid
 from coaa_offboard.core.gridspec import GridSpec
 from coaa_offboard.core.movingai import (
     Scenario,
@@ -40,7 +46,7 @@ from coaa_offboard.core.movingai import (
 from coaa_offboard.core.params import PlannerParams
 from coaa_offboard.core.planner import Waypoint
 from coaa_offboard.errors import ConfigError
-from coaa_offboard.sim.engine import Algorithm, SimConfig, run_mission
+from coaa_offboard.sim.engine import Algorithm, SimConfig, map_spec_for, run_mission
 from coaa_offboard.sim.world import World
 from coaa_offboard.sim.worlds import from_movingai, movingai_cell_center
 
@@ -70,6 +76,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--workers", type=int, default=1, metavar="N",
         help="fly the scenarios in N processes (default 1; the figures do not change)",
+    )  # fmt: skip
+    parser.add_argument(
+        "--known-map", action="store_true",
+        help="start every flight knowing the whole map (the truth as a prior map)",
     )  # fmt: skip
     parser.add_argument(
         "--algorithm",
@@ -120,6 +130,21 @@ def walled_world(map_path: Path, cell_m: float) -> World:
     )
 
 
+def truth_prior(world: World, path_yaml: Path) -> Path:
+    """Save ``world``'s truth as a ``map_server`` prior on the simulator's learned-map grid
+    (``SimConfig`` resolution and margin): a cell is occupied if an obstacle comes within
+    half a cell of its centre, free otherwise. Returns ``path_yaml``."""
+    cfg = SimConfig()
+    grid = OccupancyGrid(map_spec_for(world, cfg.map_resolution_m, cfg.map_margin_m))
+    ii, jj = np.meshgrid(np.arange(grid.spec.n_rows), np.arange(grid.spec.n_cols), indexing="ij")
+    n, e = grid.spec.cell_to_world(ii, jj)
+    grid.mark_occupied(np.asarray(world.clearance_m(n, e)) < 0.5 * grid.spec.resolution_m)
+    grid.log_odds[~grid.occupied] = grid.model.clamp_min
+    grid.observed[:] = True
+    grid.save(path_yaml)
+    return path_yaml
+
+
 def oracle_time_s(s: Scenario, cell_m: float, params: PlannerParams) -> float:
     """Time of a vehicle that knew the map: optimal length at V_max [s]."""
     return s.optimal_length * cell_m / params.v_max_m_s
@@ -131,13 +156,15 @@ def fly_scenario(
     cell_m: float,
     algorithm: Algorithm,
     params: PlannerParams | None = None,
+    prior_map: Path | None = None,
 ) -> dict[str, Any]:
-    """Fly one scenario on ``world`` (from :func:`walled_world`); its figures for JSON."""
+    """Fly one scenario on ``world`` (from :func:`walled_world`); its figures for JSON.
+    ``prior_map``: a map known at take-off (:func:`truth_prior` for the whole map)."""
     p = params or PlannerParams()
     start = movingai_cell_center(s.start_x, s.start_y, cell_m)
     goal = movingai_cell_center(s.goal_x, s.goal_y, cell_m)
     oracle = oracle_time_s(s, cell_m, p)
-    config = SimConfig(algorithm=algorithm, max_time_s=10.0 * oracle + 60.0)
+    config = SimConfig(algorithm=algorithm, max_time_s=10.0 * oracle + 60.0, prior_map=prior_map)
     t0 = time.perf_counter()
     r = run_mission(world, p, config, waypoints=[Waypoint(*goal)], start_ne_m=start)
     wall_s = time.perf_counter() - t0
@@ -197,10 +224,10 @@ def _init_worker(map_path: Path, cell_m: float) -> None:
     warm_up_kernels()
 
 
-def _fly_in_worker(job: tuple[Scenario, float, Algorithm]) -> dict[str, Any]:
+def _fly_in_worker(job: tuple[Scenario, float, Algorithm, Path | None]) -> dict[str, Any]:
     assert _WORKER_WORLD is not None
-    s, cell_m, algorithm = job
-    return fly_scenario(_WORKER_WORLD, s, cell_m, algorithm)
+    s, cell_m, algorithm, prior = job
+    return fly_scenario(_WORKER_WORLD, s, cell_m, algorithm, prior_map=prior)
 
 
 def navigate(
@@ -212,11 +239,13 @@ def navigate(
     every: int | None = None,
     progress: ProgressFn | None = None,
     workers: int = 1,
+    known_map: bool = False,
 ) -> dict[str, Any]:
     """Fly the selected scenarios; ``{"summary": {...}, "scenarios": [...]}``.
 
     With ``workers`` > 1 the flights run in that many processes (each builds the world once);
     every flight is deterministic, so the figures are the same, only ``wall_s`` changes.
+    With ``known_map`` every flight starts knowing the whole map (:func:`truth_prior`).
 
     Raises
     ------
@@ -234,28 +263,15 @@ def navigate(
     t0 = time.perf_counter()
     world = walled_world(map_path, cell_m)
     build_s = time.perf_counter() - t0
-    rows: list[dict[str, Any]] = []
-    if workers > 1 and len(chosen) > 1:
-        from concurrent.futures import ProcessPoolExecutor
-
-        jobs = [(s, cell_m, algorithm) for s in chosen]
-        with ProcessPoolExecutor(
-            min(workers, len(chosen)), initializer=_init_worker, initargs=(map_path, cell_m)
-        ) as pool:
-            for row in pool.map(_fly_in_worker, jobs):
-                rows.append(row)
-                if progress is not None:
-                    progress(len(rows), len(chosen), row)
-    else:
-        for s in chosen:
-            rows.append(fly_scenario(world, s, cell_m, algorithm))
-            if progress is not None:
-                progress(len(rows), len(chosen), rows[-1])
+    with tempfile.TemporaryDirectory(prefix="coaa-navigate-") as tmp:
+        prior = truth_prior(world, Path(tmp) / "truth.yaml") if known_map else None
+        rows = _fly_all(world, map_path, chosen, cell_m, algorithm, prior, workers, progress)
     summary = {
         "map": str(map_path),
         "scen": str(scen_path),
         "cell_m": cell_m,
         "algorithm": algorithm.value,
+        "known_map": known_map,
         "map_size_cells": [grid.width, grid.height],
         "world_build_s": round(build_s, 3),
         "wall_s": round(time.perf_counter() - t0, 3),
@@ -264,13 +280,44 @@ def navigate(
     return {"summary": summary, "scenarios": rows}
 
 
+def _fly_all(
+    world: World,
+    map_path: Path,
+    chosen: Sequence[Scenario],
+    cell_m: float,
+    algorithm: Algorithm,
+    prior: Path | None,
+    workers: int,
+    progress: ProgressFn | None,
+) -> list[dict[str, Any]]:
+    rows: list[dict[str, Any]] = []
+    if workers > 1 and len(chosen) > 1:
+        from concurrent.futures import ProcessPoolExecutor
+
+        jobs = [(s, cell_m, algorithm, prior) for s in chosen]
+        with ProcessPoolExecutor(
+            min(workers, len(chosen)), initializer=_init_worker, initargs=(map_path, cell_m)
+        ) as pool:
+            for row in pool.map(_fly_in_worker, jobs):
+                rows.append(row)
+                if progress is not None:
+                    progress(len(rows), len(chosen), row)
+        return rows
+    for s in chosen:
+        rows.append(fly_scenario(world, s, cell_m, algorithm, prior_map=prior))
+        if progress is not None:
+            progress(len(rows), len(chosen), rows[-1])
+    return rows
+
+
 def _print_table(result: dict[str, Any]) -> None:
     from rich.console import Console
     from rich.table import Table
 
     s = result["summary"]
     table = Table(
-        title=f"{s['algorithm']} on {Path(s['map']).name}, {s['cell_m']:g} m cells "
+        title=f"{s['algorithm']} on {Path(s['map']).name}, {s['cell_m']:g} m cells, map "
+        f"{'known' if s['known_map'] else 'unknown'} "
         f"({s['successes']}/{s['scenarios']} ok, {s['collisions']} collisions, "
         f"median ratio {s['median_ratio']})"
     )
@@ -303,6 +350,7 @@ def run(args: argparse.Namespace) -> int:
             args.limit,
             args.every,
             workers=args.workers,
+            known_map=args.known_map,
         )
     except ConfigError as exc:
         print(f"coaa-bench navigate: {exc}", file=sys.stderr)

@@ -674,10 +674,14 @@ class CoaaPlanner(Planner):
         self.progress_m = progress_m
         self._best_dist_m = float("inf")
         self._best_at_s = 0.0
+        # A leg's line is checked against the map once at its start (a prior map may already
+        # block it: no scan changes the map then), and after that whenever the map changes.
+        self._leg_unchecked = True
 
     def _on_new_leg(self, now_s: float) -> None:
         self._best_dist_m = float("inf")
         self._best_at_s = now_s
+        self._leg_unchecked = True
 
     def step(
         self,
@@ -726,6 +730,9 @@ class CoaaPlanner(Planner):
                 self._best_dist_m = dist
                 self._best_at_s = now_s
             quick = now_s - self._last_replan_s >= 0.5
+            unchecked = self._leg_unchecked and quick
+            if quick:
+                self._leg_unchecked = False
             if (
                 self.mode is PlannerMode.FOLLOW_PATH
                 and map_changed
@@ -735,7 +742,7 @@ class CoaaPlanner(Planner):
                 reason = "path blocked"
             elif (
                 self.mode is PlannerMode.AVOID
-                and map_changed
+                and (map_changed or unchecked)
                 and quick
                 and not self._leg_is_clear(position, self.current_waypoint.ne)
             ):

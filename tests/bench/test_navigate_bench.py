@@ -6,6 +6,7 @@ import argparse
 import json
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from coaa_offboard.bench import navigate_bench
@@ -93,3 +94,35 @@ def test_workers_give_the_same_flights(capsys: pytest.CaptureFixture[str]) -> No
         {k: v for k, v in r.items() if k not in drop} for r in parallel
     ]
     assert run([*args, "--workers", "0"]) == 2
+
+
+def test_known_map_prior_is_the_truth_and_is_flown_from_take_off(tmp_path: Path) -> None:
+    """``--known-map``: the prior marks the map's blocked cells (and only cells near them)
+    and leaves nothing unknown; flown with it, A* finds the whole way at take-off."""
+    from coaa_offboard.core.grid import OccupancyGrid
+    from coaa_offboard.sim.engine import SimConfig, map_spec_for
+
+    world = navigate_bench.walled_world(MAP, 5.0)
+    prior = navigate_bench.truth_prior(world, tmp_path / "truth.yaml")
+    cfg = SimConfig()
+    grid = OccupancyGrid(map_spec_for(world, cfg.map_resolution_m, cfg.map_margin_m))
+    grid.load_prior(prior)
+    assert grid.observed.all()
+    n, e = grid.spec.cell_to_world(*np.nonzero(grid.occupied))
+    assert np.all(np.asarray(world.clearance_m(n, e)) < 0.25)
+    # Every blocked map cell's centre is marked.
+    bi, bj = np.nonzero(world.blocked)
+    bn, be = world.spec.cell_to_world(bi, bj)
+    gi, gj = grid.spec.world_to_cell(bn, be)
+    assert grid.occupied[gi, gj].all()
+
+    # Line 32: the straight line is blocked. Map unknown, A* runs as the obstacles are
+    # seen (3 times); known, once at take-off, on a prior no scan changes.
+    unknown = navigate_bench.navigate(MAP, SCEN, 5.0, limit=3, every=200)
+    known = navigate_bench.navigate(MAP, SCEN, 5.0, limit=3, every=200, known_map=True)
+    assert known["summary"]["known_map"] and not unknown["summary"]["known_map"]
+    assert known["summary"]["successes"] == known["summary"]["scenarios"] == 3
+    k, u = known["scenarios"][-1], unknown["scenarios"][-1]
+    assert k["line"] == u["line"] == 32
+    assert k["astar_calls"] == 1 < u["astar_calls"]
+    assert k["flight_time_s"] < u["flight_time_s"]
