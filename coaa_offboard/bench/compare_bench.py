@@ -3,8 +3,10 @@
 For each of the four seeded random maps (the paper's Figure 7: scattered discs, blocks,
 forest, maze) the same mission is flown by COAA* (improved trigger, the default), COAA*
 with the paper's trigger, and continuous A* at 2 Hz: same A* code, vehicle model, sensor
-and Table 1 parameters. ``cpu_s`` is the algorithm's CPU time (``tick_cpu_s`` for map
-updates and the vector field, ``planning_cpu_s`` for the replans).
+and Table 1 parameters. ``cpu_s`` is the CPU time of the planner (``tick_cpu_s`` for map
+updates and the vector field, ``planning_cpu_s`` for the replans); ``mapping_cpu_s`` is the
+ticks' share spent integrating scans into the occupancy map, the same work for both
+planners, and ``algorithm_cpu_s = cpu_s - mapping_cpu_s``.
 """
 
 from __future__ import annotations
@@ -25,7 +27,8 @@ from coaa_offboard.sim.worlds import factory_floor, palm_estate, random_map
 MAP_KINDS = ("scattered", "blocks", "forest", "maze")
 _FIELDS = (
     "success", "collisions", "flight_time_s", "path_length_m", "cpu_s", "tick_cpu_s",
-    "planning_cpu_s", "astar_calls", "astar_expansions", "stuck_events", "min_clearance_m",
+    "planning_cpu_s", "mapping_cpu_s", "algorithm_cpu_s", "astar_calls", "astar_expansions",
+    "stuck_events", "min_clearance_m",
 )  # fmt: skip
 
 
@@ -70,6 +73,9 @@ def compare(seed: int, max_time_s: float) -> tuple[dict[str, Any], list[list[Run
                 "continuous_astar": cont,
                 "ratios": {
                     "cpu_continuous_over_coaa": _ratio(flights[2].cpu_s, flights[0].cpu_s),
+                    "algorithm_cpu_continuous_over_coaa": _ratio(
+                        flights[2].algorithm_cpu_s, flights[0].algorithm_cpu_s
+                    ),
                     "planning_cpu_continuous_over_coaa": _ratio(
                         flights[2].planning_cpu_s, flights[0].planning_cpu_s
                     ),
@@ -127,10 +133,16 @@ def sweep(seeds: list[int], max_time_s: float, workers: int = 2) -> dict[str, An
         if r["coaa"]["planning_cpu_s"] > 0
     ]
     cpu = [r["continuous_astar"]["cpu_s"] / r["coaa"]["cpu_s"] for r in both]
+    algorithm = [
+        r["continuous_astar"]["algorithm_cpu_s"] / r["coaa"]["algorithm_cpu_s"]
+        for r in both
+        if r["coaa"]["algorithm_cpu_s"] > 0
+    ]
     summary["both_succeeded"] = len(both)
     summary["flight_time_coaa_over_continuous"] = _stats(t)
     summary["planning_cpu_continuous_over_coaa"] = _stats(plan)
     summary["cpu_continuous_over_coaa"] = _stats(cpu)
+    summary["algorithm_cpu_continuous_over_coaa"] = _stats(algorithm)
     return {"seeds": seeds, "summary": summary, "flights": rows}
 
 

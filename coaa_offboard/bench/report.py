@@ -275,17 +275,25 @@ def section_compare(figures: Path, log: _Log) -> tuple[list[str], dict[str, Any]
         goal_rows.append(
             (m["name"], _div(a["cpu_s"], c["cpu_s"]), _div(a["planning_cpu_s"],
              c["planning_cpu_s"]), _div(c["flight_time_s"], a["flight_time_s"]),
-             c["success"], a["success"])
+             c["success"], a["success"],
+             _div(a["algorithm_cpu_s"], c["algorithm_cpu_s"]),
+             _div(c["mapping_cpu_s"], c["cpu_s"]))
         )  # fmt: skip
     lines += [
         "",
-        "| map | total cpu continuous/COAA* | planning cpu continuous/COAA* "
+        "`algorithm cpu` leaves out the map updates (integrating each scan into the occupancy "
+        "grid), the same work for both planners; `mapping share` is their part of COAA*'s "
+        "total.",
+        "",
+        "| map | total cpu continuous/COAA* | algorithm cpu continuous/COAA* "
+        "| planning cpu continuous/COAA* | mapping share of COAA* cpu "
         "| flight COAA*/continuous | COAA* ok | continuous ok |",
-        "|---|---|---|---|---|---|",
+        "|---|---|---|---|---|---|---|---|",
     ]
-    for name, cpu, plan, flight, c_ok, a_ok in goal_rows:
+    for name, cpu, plan, flight, c_ok, a_ok, algo, share in goal_rows:
         lines.append(
-            f"| {name} | {_f(cpu)} | {_f(plan)} | {_f(flight)} | {_yes(c_ok)} | {_yes(a_ok)} |"
+            f"| {name} | {_f(cpu)} | {_f(algo)} | {_f(plan)} | {_f(share)} | {_f(flight)} "
+            f"| {_yes(c_ok)} | {_yes(a_ok)} |"
         )
     lines += [
         "",
@@ -327,15 +335,21 @@ def section_navigate(
                 packaged_map_dir() / nm.map_name, scen, nm.cell_m,
                 limit=settings.nav_count, every=every, progress=tick, workers=2,
             )  # fmt: skip
+            known = navigate_bench.navigate(
+                packaged_map_dir() / nm.map_name, scen, nm.cell_m,
+                limit=settings.nav_count, every=every, progress=tick, workers=2,
+                known_map=True,
+            )  # fmt: skip
             bar.remove_task(task)
             s = result["summary"]
             s["every"] = every
             s["nav"] = nm
+            s["known"] = known["summary"]
             summaries.append(s)
             log(
                 f"navigate {nm.map_name} @ {nm.cell_m:g} m: {s['successes']}/{s['scenarios']}"
-                f" ok, {s['collisions']} collisions, median ratio {s['median_ratio']}, "
-                f"{s['wall_s']:.0f} s"
+                f" ok, {s['collisions']} collisions, median ratio {s['median_ratio']} "
+                f"(map known: {s['known']['median_ratio']}), {s['wall_s']:.0f} s"
             )
     lines = [
         "## MovingAI maps flown, map unknown (`coaa-bench navigate MAP SCEN --cell-m C`)",
@@ -355,12 +369,19 @@ def section_navigate(
         "with 1-cell gaps get 5 m cells; the 2-wide maze 2.5 m; the 4-wide maze 2 m (8 m "
         "corridors; smaller cells would be a toy scale for a drone).",
         "",
+        "**Map known** (`--known-map`): the same scenarios flown by the same vehicle starting "
+        "with the whole map as a prior (COAA* then runs A* once at take-off). Its "
+        "flight/oracle is what the dynamics alone cost (acceleration, braking, turns, the "
+        "danger cost's clearance); the rest of the unknown-map ratio is the price of "
+        "exploring.",
+        "",
         "| map | cells | narrowest passage | cell m | scenarios | success | collisions "
-        "| median flight/oracle | p90 | max | min clearance m | median cpu s | wall s |",
-        "|---|---|---|---|---|---|---|---|---|---|---|---|---|",
+        "| median flight/oracle | p90 | max | map known: success, median flight/oracle "
+        "| min clearance m | median cpu s | wall s |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for s in summaries:
-        nm = s["nav"]
+        nm, k = s["nav"], s["known"]
         w, h = s["map_size_cells"]
         lines.append(
             f"| {nm.map_name} | {w}x{h} | {nm.narrowest_cells} "
@@ -368,6 +389,7 @@ def section_navigate(
             f"{nm.narrowest_cells * nm.cell_m:g} m | {nm.cell_m:g} | {s['scenarios']} "
             f"| {s['successes']}/{s['scenarios']} | {s['collisions']} "
             f"| {_f(s['median_ratio'])} | {_f(s['p90_ratio'])} | {_f(s['max_ratio'])} "
+            f"| {k['successes']}/{k['scenarios']}, {_f(k['median_ratio'])} "
             f"| {_f(s['min_clearance_m'])} | {_f(s['median_cpu_s'], '.3f')} "
             f"| {s['wall_s']:.0f} |"
         )
@@ -473,16 +495,18 @@ def section_goals(
     lines = ["## Goals of issue 3: met or missed", ""]
     # 1. compute and flight time against continuous A*.
     cpu_ok, flight_ok = [], []
-    for name, cpu, plan, flight, c_ok, _a_ok in compare["goal_rows"]:
-        cpu_ok.append((name, cpu is not None and cpu >= 10.0, cpu, plan))
+    for name, cpu, plan, flight, c_ok, _a_ok, algo, _share in compare["goal_rows"]:
+        cpu_ok.append((name, cpu is not None and cpu >= 10.0, cpu, plan, algo))
         flight_ok.append((name, flight is not None and flight <= 1.1 and c_ok, flight))
     lines.append(
         "- **COAA* >= 10x less CPU than continuous A* on every map**: "
         + ("met" if all(x[1] for x in cpu_ok) else "missed")
         + " (total CPU ratio "
-        + ", ".join(f"{n} {_f(c)}x" for n, _, c, _ in cpu_ok)
+        + ", ".join(f"{n} {_f(c)}x" for n, _, c, _, _ in cpu_ok)
+        + "; without the map updates both pay "
+        + ", ".join(f"{_f(a)}x" for _, _, _, _, a in cpu_ok)
         + "; planning CPU alone "
-        + ", ".join(f"{_f(p)}x" for _, _, _, p in cpu_ok)
+        + ", ".join(f"{_f(p)}x" for _, _, _, p, _ in cpu_ok)
         + ")."
     )
     lines.append(
@@ -559,6 +583,12 @@ def section_goals(
             + ", ".join(other)
             + "."
         )
+    lines.append(
+        "- For scale, the same vehicle with the whole map known at take-off (`--known-map`, "
+        "dynamics alone): "
+        + ", ".join(f"{s['nav'].map_name} {_f(s['known']['median_ratio'])}" for s in nav)
+        + "."
+    )
     lines.append("")
     return lines
 

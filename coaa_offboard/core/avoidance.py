@@ -20,6 +20,7 @@ Vectors are (north, east) in metres, per docs/frames.md.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import cast
 
 import numpy as np
 from numpy.typing import NDArray
@@ -58,7 +59,70 @@ class ClosestObstacles:
 
 
 _NONE = ClosestObstacles(np.zeros((0, 2)), np.zeros(0))
+_Cells = tuple[NDArray[np.bool_], NDArray[np.intp], NDArray[np.intp], Vec, Vec, Vec]
 _EIGHT = np.ones((3, 3), dtype=bool)
+
+
+def _window(
+    occupied: NDArray[np.bool_], spec: GridSpec, position_ne_m: Vec, radius_m: float
+) -> _Cells | None:
+    """The occupied cells of the square window round the vehicle that holds every cell within
+    ``radius_m``: (window, ii, jj, north, east, distance to the cell's edge); None if none."""
+    res = spec.resolution_m
+    ci, cj = spec.world_to_cell(position_ne_m[0], position_ne_m[1])
+    half = int(np.ceil(radius_m / res)) + 1
+    i0, i1 = max(int(ci) - half, 0), min(int(ci) + half + 1, spec.n_rows)
+    j0, j1 = max(int(cj) - half, 0), min(int(cj) + half + 1, spec.n_cols)
+    if i0 >= i1 or j0 >= j1:
+        return None
+    window = occupied[i0:i1, j0:j1]
+    ii, jj = np.nonzero(window)
+    if ii.size == 0:
+        return None
+    n = spec.origin_n_m + (ii + i0 + 0.5) * res
+    e = spec.origin_e_m + (jj + j0 + 0.5) * res
+    # Distance to the cell's edge rather than its centre (never below 1 mm): a cell is an
+    # area, and the vehicle must keep its distance from all of it.
+    d = np.maximum(np.hypot(n - position_ne_m[0], e - position_ne_m[1]) - 0.5 * res, 1e-3)
+    return cast(_Cells, (window, ii, jj, n, e, d))
+
+
+def _two_closest(
+    cells: _Cells | None,
+    r_obs_m: float,
+    mode: ObstacleMode,
+) -> ClosestObstacles:
+    if cells is None:
+        return _NONE
+    window, ii, jj, n, e, d = cells
+    near = d <= r_obs_m
+    if not np.any(near):
+        return _NONE
+    n, e, d = n[near], e[near], d[near]
+    if mode is ObstacleMode.CELLS:
+        k = min(2, d.size)
+        idx = np.argpartition(d, k - 1)[:k] if d.size > k else np.arange(d.size)
+        idx = idx[np.argsort(d[idx], kind="stable")]
+    else:
+        labels, _ = ndimage.label(window, structure=_EIGHT)
+        lab = labels[ii[near], jj[near]]
+        order = np.argsort(d, kind="stable")
+        # First occurrence of each label in distance order = that component's closest cell.
+        _, first = np.unique(lab[order], return_index=True)
+        idx = order[np.sort(first)][:2]
+    return ClosestObstacles(np.stack([n[idx], e[idx]], axis=1), d[idx])
+
+
+def _all_within(
+    cells: _Cells | None,
+    radius_m: float,
+) -> ClosestObstacles:
+    if cells is None:
+        return _NONE
+    _, _, _, n, e, d = cells
+    keep = d <= radius_m
+    order = np.argsort(d[keep], kind="stable")
+    return ClosestObstacles(np.stack([n[keep], e[keep]], axis=1)[order], d[keep][order])
 
 
 def closest_obstacles(
@@ -76,38 +140,27 @@ def closest_obstacles(
     the window are labelled into 8-connected components (``scipy.ndimage.label``) and the
     closest cell of each of the two closest components is returned.
     """
-    res = spec.resolution_m
-    ci, cj = spec.world_to_cell(position_ne_m[0], position_ne_m[1])
-    half = int(np.ceil(r_obs_m / res)) + 1
-    i0, i1 = max(int(ci) - half, 0), min(int(ci) + half + 1, spec.n_rows)
-    j0, j1 = max(int(cj) - half, 0), min(int(cj) + half + 1, spec.n_cols)
-    if i0 >= i1 or j0 >= j1:
-        return _NONE
-    window = occupied[i0:i1, j0:j1]
-    ii, jj = np.nonzero(window)
-    if ii.size == 0:
-        return _NONE
-    n = spec.origin_n_m + (ii + i0 + 0.5) * res
-    e = spec.origin_e_m + (jj + j0 + 0.5) * res
-    # Distance to the cell's edge rather than its centre (never below 1 mm): a cell is an
-    # area, and the vehicle must keep its distance from all of it.
-    d = np.maximum(np.hypot(n - position_ne_m[0], e - position_ne_m[1]) - 0.5 * res, 1e-3)
-    near = d <= r_obs_m
-    if not np.any(near):
-        return _NONE
-    n, e, d = n[near], e[near], d[near]
-    if mode is ObstacleMode.CELLS:
-        k = min(2, d.size)
-        idx = np.argpartition(d, k - 1)[:k] if d.size > k else np.arange(d.size)
-        idx = idx[np.argsort(d[idx], kind="stable")]
-    else:
-        labels, _ = ndimage.label(window, structure=_EIGHT)
-        lab = labels[ii[near], jj[near]]
-        order = np.argsort(d, kind="stable")
-        # First occurrence of each label in distance order = that component's closest cell.
-        _, first = np.unique(lab[order], return_index=True)
-        idx = order[np.sort(first)][:2]
-    return ClosestObstacles(np.stack([n[idx], e[idx]], axis=1), d[idx])
+    return _two_closest(_window(occupied, spec, position_ne_m, r_obs_m), r_obs_m, mode)
+
+
+def observe(
+    occupied: NDArray[np.bool_],
+    spec: GridSpec,
+    position_ne_m: Vec,
+    r_obs_m: float,
+    within_m: float,
+    mode: ObstacleMode = ObstacleMode.CELLS,
+) -> tuple[ClosestObstacles, ClosestObstacles]:
+    """:func:`closest_obstacles` and :func:`occupied_within` ``within_m`` from one pass over
+    the map window (the planner needs both every tick)."""
+    if mode is ObstacleMode.DISTINCT and within_m > r_obs_m:
+        # Components are labelled on the window: a larger one could join two of them.
+        return (
+            closest_obstacles(occupied, spec, position_ne_m, r_obs_m, mode),
+            occupied_within(occupied, spec, position_ne_m, within_m),
+        )
+    cells = _window(occupied, spec, position_ne_m, max(r_obs_m, within_m))
+    return _two_closest(cells, r_obs_m, mode), _all_within(cells, within_m)
 
 
 def _unit(v: Vec) -> Vec:
@@ -323,22 +376,7 @@ def occupied_within(
     occupied: NDArray[np.bool_], spec: GridSpec, position_ne_m: Vec, radius_m: float
 ) -> ClosestObstacles:
     """Every occupied cell within ``radius_m`` (distance to the cell's edge), nearest first."""
-    res = spec.resolution_m
-    ci, cj = spec.world_to_cell(position_ne_m[0], position_ne_m[1])
-    half = int(np.ceil(radius_m / res)) + 1
-    i0, i1 = max(int(ci) - half, 0), min(int(ci) + half + 1, spec.n_rows)
-    j0, j1 = max(int(cj) - half, 0), min(int(cj) + half + 1, spec.n_cols)
-    if i0 >= i1 or j0 >= j1:
-        return _NONE
-    ii, jj = np.nonzero(occupied[i0:i1, j0:j1])
-    if ii.size == 0:
-        return _NONE
-    n = spec.origin_n_m + (ii + i0 + 0.5) * res
-    e = spec.origin_e_m + (jj + j0 + 0.5) * res
-    d = np.maximum(np.hypot(n - position_ne_m[0], e - position_ne_m[1]) - 0.5 * res, 1e-3)
-    keep = d <= radius_m
-    order = np.argsort(d[keep], kind="stable")
-    return ClosestObstacles(np.stack([n[keep], e[keep]], axis=1)[order], d[keep][order])
+    return _all_within(_window(occupied, spec, position_ne_m, radius_m), radius_m)
 
 
 def limit_approach(

@@ -23,6 +23,7 @@ follow the path with the same speed limit and filter, no vector field.
 from __future__ import annotations
 
 import enum
+import time
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 
@@ -35,9 +36,9 @@ from coaa_offboard.core.avoidance import (
     ahead_distance,
     avoidance_command,
     braking_speed,
-    closest_obstacles,
     corridor_distance,
     limit_approach,
+    observe,
     occupied_within,
     sigmoid_speed,
 )
@@ -247,6 +248,8 @@ class _Counters:
     astar_calls: int = 0
     astar_expansions: int = 0
     stuck_events: int = 0
+    mapping_cpu_s: float = 0.0
+    """CPU time spent integrating scans into the map (shared by every planner) [s]."""
     events: list[str] = field(default_factory=list)
 
 
@@ -473,18 +476,16 @@ class Planner:
     # ------------------------------------------------------------------ the tick
     def _observe(self, position: Vec) -> ClosestObstacles:
         """The two closest obstacles, kept for the braking envelope of this tick."""
-        obstacles = closest_obstacles(
+        # With every known obstacle cell that braking or the speed limit can care about.
+        obstacles, self._near = observe(
             self.grid.occupied,
             self.grid.spec,
             position,
             self.params.r_obs_m,
+            self._brake_range_m,
             self.params.obstacle_mode,
         )
         self._position, self._obstacles = position, obstacles
-        # Every known obstacle cell that braking or the speed limit can care about.
-        self._near = occupied_within(
-            self.grid.occupied, self.grid.spec, position, self._brake_range_m
-        )
         return obstacles
 
     def _push_prox_m(self) -> float | None:
@@ -540,9 +541,11 @@ class Planner:
                 float(state.position_ne_m[1]),
                 state.yaw_rad,
             )
+        c0 = time.process_time()
         self.grid.integrate_scan(
             scan, scan_pose[0], scan_pose[1], scan_pose[2], self.params.r_obs_m
         )
+        self.counters.mapping_cpu_s += time.process_time() - c0
 
     def _lead(self, state: VehicleState2D) -> Vec:
         """Where the vehicle will be when this tick's command reaches it: ``state``'s

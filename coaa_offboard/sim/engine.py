@@ -6,7 +6,9 @@ One tick of the control loop (``rate_hz``, 20 Hz default):
 1. the sensor produces a scan when it is due (``RangefinderParams.rate_hz``),
 2. the planner steps (map update, vector field, filter) and, when it asks for one, its A*
    replan is solved (distance transform, A*, split-and-merge): ``cpu_s`` counts these two
-   alone, split into ``tick_cpu_s`` and ``planning_cpu_s``,
+   alone, split into ``tick_cpu_s`` and ``planning_cpu_s``; ``mapping_cpu_s`` is the part
+   of the ticks spent integrating scans into the map (every planner pays it alike) and
+   ``algorithm_cpu_s`` the rest,
 3. the command goes to the vehicle model as PX4 would receive it, and the model advances
    one control period,
 4. the truth is checked: clearance to the nearest obstacle, collisions.
@@ -113,6 +115,7 @@ class RunResult:
     cpu_s: float
     tick_cpu_s: float
     planning_cpu_s: float
+    mapping_cpu_s: float
     astar_calls: int
     astar_expansions: int
     stuck_events: int
@@ -125,6 +128,12 @@ class RunResult:
     replan_points_ne_m: NDArray[np.float64]
     grid: OccupancyGrid
 
+    @property
+    def algorithm_cpu_s(self) -> float:
+        """CPU time of the planning algorithm alone: ``cpu_s`` without the map updates,
+        which every planner pays alike [s]."""
+        return self.cpu_s - self.mapping_cpu_s
+
     def metrics(self) -> dict[str, float | int | bool | str]:
         """The scalar metrics, for JSON."""
         return {
@@ -135,6 +144,8 @@ class RunResult:
             "cpu_s": round(self.cpu_s, 6),
             "tick_cpu_s": round(self.tick_cpu_s, 6),
             "planning_cpu_s": round(self.planning_cpu_s, 6),
+            "mapping_cpu_s": round(self.mapping_cpu_s, 6),
+            "algorithm_cpu_s": round(self.algorithm_cpu_s, 6),
             "astar_calls": self.astar_calls,
             "astar_expansions": self.astar_expansions,
             "stuck_events": self.stuck_events,
@@ -287,6 +298,7 @@ def run_mission(
         cpu_s=tick_cpu_s + planning_cpu_s,
         tick_cpu_s=tick_cpu_s,
         planning_cpu_s=planning_cpu_s,
+        mapping_cpu_s=c.mapping_cpu_s,
         astar_calls=c.astar_calls,
         astar_expansions=c.astar_expansions,
         stuck_events=c.stuck_events,

@@ -236,3 +236,28 @@ def test_limit_approach_in_band_ignores_a_wall_the_vehicle_flies_past() -> None:
         measured_ne_m_s=drift, band_m=0.9,
     )  # fmt: skip
     assert slowed[1] < 1.0
+
+
+@settings(max_examples=60, deadline=None)
+@given(
+    seed=st.integers(0, 10_000),
+    north=st.floats(-12.0, 12.0),
+    east=st.floats(-12.0, 12.0),
+    within=st.floats(0.5, 15.0),
+    distinct=st.booleans(),
+)
+def test_observe_is_both_lookups_in_one_pass(
+    seed: int, north: float, east: float, within: float, distinct: bool
+) -> None:
+    from coaa_offboard.core.avoidance import observe, occupied_within
+
+    spec = GridSpec(-10.0, -10.0, 0.5, 40, 40)
+    occupied = np.random.default_rng(seed).random(spec.shape) < 0.05
+    here = np.array([north, east])
+    mode = ObstacleMode.DISTINCT if distinct else ObstacleMode.CELLS
+    closest, near = observe(occupied, spec, here, 10.0, within, mode)
+    want_closest = closest_obstacles(occupied, spec, here, 10.0, mode)
+    want_near = occupied_within(occupied, spec, here, within)
+    for got, want in ((closest, want_closest), (near, want_near)):
+        assert np.array_equal(got.points_ne_m, want.points_ne_m)
+        assert np.array_equal(got.distances_m, want.distances_m)

@@ -134,3 +134,12 @@ def test_a_state_lead_keeps_a_slow_link_from_touching_obstacles() -> None:
     led = run_mission(world, PlannerParams(state_lead_s=0.1), slow)
     assert led.success, led.reason
     assert led.min_clearance_m > 0.4
+
+
+def test_cpu_is_split_into_the_map_updates_and_the_algorithm() -> None:
+    result = run_mission(random_map("blocks", 1), PlannerParams(), SimConfig(max_time_s=100.0))
+    m = result.metrics()
+    assert 0.0 < result.mapping_cpu_s < result.tick_cpu_s
+    assert result.algorithm_cpu_s == result.cpu_s - result.mapping_cpu_s
+    assert m["algorithm_cpu_s"] == round(result.algorithm_cpu_s, 6)
+    assert m["mapping_cpu_s"] == round(result.mapping_cpu_s, 6)
