@@ -22,10 +22,13 @@ from pathlib import Path
 
 import numpy as np
 from numpy.typing import NDArray
+from scipy import ndimage
 
 from coaa_offboard.core.gridspec import GridSpec
 from coaa_offboard.core.raster import mark_samples
 from coaa_offboard.core.scan import Scan
+
+_EIGHT = np.ones((3, 3), dtype=bool)
 
 
 @dataclass(frozen=True)
@@ -139,7 +142,11 @@ class OccupancyGrid:
             hi, hj = self.spec.world_to_cell(hn, he)
             hi, hj = np.clip(hi - i0, 0, size - 1), np.clip(hj - j0, 0, size - 1)
             hit_mask[hi, hj] = True
-            free_mask &= ~hit_mask
+            # Nor do frees touch a hit's 8 neighbours: a beam grazing a wall crosses the
+            # corners of its surface cells, and those frees wore known walls away
+            # (measured: 176 wall cells cleared in one MovingAI room flight, each a
+            # "door" A* then planned through).
+            free_mask &= ~ndimage.binary_dilation(hit_mask, structure=_EIGHT)
 
         # Clip the window to the grid and apply.
         gi0, gj0 = max(i0, 0), max(j0, 0)

@@ -168,3 +168,27 @@ def test_return_on_a_cell_boundary_marks_the_obstacle_side() -> None:
     cn, _ = grid.spec.cell_to_world(ii, np.zeros_like(ii))
     assert ii.size > 0
     assert np.all(cn == 5.25)  # the cell [5.0, 5.5), behind the surface
+
+
+def test_beams_grazing_a_wall_do_not_wear_it_away() -> None:
+    """Flying along a grid-aligned wall, beams that meet it at a shallow angle cross the
+    corners of its surface cells before their own return; those frees cleared known wall
+    cells (each a gap A* would plan through). Frees no longer touch the neighbours of a
+    scan's returns, and no wall cell, once seen, is ever cleared."""
+    from coaa_offboard.sim.rangefinder import RangefinderParams, simulate_scan
+    from coaa_offboard.sim.world import World
+
+    spec = GridSpec(-20.0, -20.0, 0.1, 400, 400)
+    ii, jj = np.meshgrid(np.arange(400), np.arange(400), indexing="ij")
+    n, e = spec.cell_to_world(ii, jj)
+    world = World("wall", spec, (e > 5.0) & (e < 6.0) & (np.abs(n) < 15.0), (0.0, 0.0), (0.0, 0.0))
+    grid = _grid()
+    seen = np.zeros(grid.spec.shape, dtype=bool)
+    cleared = 0
+    for k, north in enumerate(np.arange(-10.0, 10.0, 0.25)):
+        scan = simulate_scan(world, north, 2.3, 0.1 * k, RangefinderParams(), 0.0)
+        grid.integrate_scan(scan, north, 2.3, 0.1 * k, r_obs_m=10.0)
+        cleared += int(np.count_nonzero(seen & ~grid.occupied))
+        seen |= grid.occupied
+    assert seen.sum() > 20
+    assert cleared == 0
