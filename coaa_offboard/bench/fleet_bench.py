@@ -120,15 +120,17 @@ def _client_config(path: Path, router_endpoint: str) -> Path:
     return path
 
 
-def _vehicle_mission(base: Path, vehicle: str, out: Path, return_leg: bool) -> Path:
-    """Copy of the mission YAML with ``sensor.vehicle_id`` set (and a leg back home)."""
+def _vehicle_mission(base: Path, vehicle: str, out: Path, return_leg: bool, laps: int = 1) -> Path:
+    """Copy of the mission YAML with ``sensor.vehicle_id`` set (and, with ``return_leg``,
+    the route out and back to the take-off point ``laps`` times)."""
     doc = yaml.safe_load(base.read_text(encoding="utf-8"))
     doc["name"] = f"{doc.get('name', 'mission')}-{vehicle}"
     sensor = dict(doc.get("sensor") or {})
     sensor["vehicle_id"] = vehicle
     doc["sensor"] = sensor
     if return_leg and doc.get("frame", "local_ned") == "local_ned":
-        doc["waypoints"] = [*doc["waypoints"], {"north_m": 0.0, "east_m": 0.0}]
+        lap = [*doc["waypoints"], {"north_m": 0.0, "east_m": 0.0}]
+        doc["waypoints"] = lap * max(1, laps)
     out.write_text(yaml.safe_dump(doc, sort_keys=False), encoding="utf-8")
     return out
 
@@ -689,6 +691,17 @@ def _vehicle_figures(
     ``gaps_by_cpu``: each CPU's canary gaps (None: no canaries, misses are not classified).
     """
     log = _read_log(v.dir / "log" / "flight.jsonl")
+    left_follow_s = next(
+        (
+            float(r["t_s"])
+            for r in log
+            if r.get("type") == "state"
+            and r.get("state") != "follow"
+            and v.follow_s is not None
+            and float(r["t_s"]) > v.follow_s
+        ),
+        None,
+    )
     cmd = [float(r["t_s"]) for r in log if r.get("type") == "command"]
     plan = [float(r["t_s"]) for r in log if r.get("type") == "planner"]
     in_win = [t for t in cmd if window[0] <= t <= window[1]]
@@ -741,6 +754,8 @@ def _vehicle_figures(
         "pids": {"app": v.app.pid if v.app else None, "sim": v.sim.pid if v.sim else None},
         "app_exit_code": v.app.returncode if v.app else None,
         "reached_follow": v.follow_s is not None,
+        # It finished the route (or stopped) before the window closed: fewer setpoints.
+        "left_follow_in_window": left_follow_s is not None and left_follow_s <= window[1],
         "cpu_pct": {
             "app": app_cpu,
             "sim": sim_cpu,
@@ -860,6 +875,7 @@ def run_fleet(
     boot_timeout_s: float,
     return_leg: bool = True,
     stagger_s: float = 0.0,
+    laps: int = 1,
 ) -> dict[str, Any]:
     """Fly ``n`` vehicles for one measurement window; the per-N figures."""
     from coaa_offboard.app.sim_stack import free_udp_port
@@ -882,7 +898,7 @@ def run_fleet(
                 vdir.mkdir(parents=True, exist_ok=True)
                 v = _Vehicle(name, vdir, free_udp_port())
                 vehicles.append(v)
-                m = _vehicle_mission(mission, name, vdir / "mission.yaml", return_leg)
+                m = _vehicle_mission(mission, name, vdir / "mission.yaml", return_leg, laps)
                 v.app = _spawn(
                     [
                         sys.executable, "-m", "coaa_offboard.app.cli", str(m),
@@ -972,7 +988,8 @@ def run_fleet(
     host = sum(p["window"]["misses_host"] for p in per) if gaps is not None else None
     app = sum(p["window"]["misses_app"] for p in per) if gaps is not None else None
     app_all = sum(p["window"]["misses_app_all_cpus"] for p in per) if gaps is not None else None
-    complete = flying_at_end == n and span >= 0.9 * duration_s
+    left = sum(1 for p in per if p["left_follow_in_window"])
+    complete = flying_at_end == n and left == 0 and span >= 0.9 * duration_s
     flying = sum(1 for p in per if p["reached_follow"])
     aborted = [p["summary"]["exit_reason"] for p in per if p["app_exit_code"] not in (0, 130)]
     return {
@@ -980,6 +997,7 @@ def run_fleet(
         "window_s": round(span, 2),
         "vehicles_in_follow": flying,
         "vehicles_flying_at_window_end": flying_at_end,
+        "vehicles_left_follow_in_window": left,
         "cpu_per_vehicle_pct": {
             "mean": round(float(np.mean(cpu_v)), 1) if cpu_v else None,
             "max": round(max(cpu_v), 1) if cpu_v else None,
@@ -1050,6 +1068,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--no-return-leg", action="store_true", help="do not add a waypoint back at take-off"
     )
     parser.add_argument(
+        "--laps",
+        type=int,
+        default=3,
+        help="fly the route out and back to take-off this many times (3), so that no "
+        "vehicle finishes inside the window",
+    )
+    parser.add_argument(
         "--boot-timeout-s", type=float, default=None, help="wait for FOLLOW [s] (30 + 6 N)"
     )
     parser.add_argument(
@@ -1081,6 +1106,9 @@ def _on_sigterm(signum: int, frame: FrameType | None) -> None:
 
 def run(args: argparse.Namespace) -> int:
     sizes = _sizes(args.vehicles)
+    if args.laps < 1:
+        print(f"coaa-bench fleet: --laps {args.laps}: expected at least 1", file=sys.stderr)
+        return 2
     if not args.mission.is_file():
         print(f"coaa-bench fleet: {args.mission}: mission file not found", file=sys.stderr)
         return 2
@@ -1109,6 +1137,7 @@ def run(args: argparse.Namespace) -> int:
         "machine": {"cpus": os.cpu_count(), "loadavg_before": list(os.getloadavg())},
         "mission": str(args.mission),
         "return_leg": not args.no_return_leg,
+        "laps": args.laps,
         "duration_s": args.duration_s,
         "rate_hz": NOMINAL_RATE_HZ,
         "deadline_miss_ms": MISS_FACTOR * 1000.0 / NOMINAL_RATE_HZ,
@@ -1137,6 +1166,7 @@ def run(args: argparse.Namespace) -> int:
                 boot_timeout_s=boot,
                 return_leg=not args.no_return_leg,
                 stagger_s=args.stagger_s,
+                laps=args.laps,
             )
             res["numba_warmup"] = warm
             out["runs"].append(res)
@@ -1189,6 +1219,11 @@ def _print_run(r: dict[str, Any], file: TextIO) -> None:
         f"{r['vehicles_missing_deadline']} vehicles; host {r['misses_host']}, app "
         f"{r['misses_app']})  host stalls {_stall_text(r['host_stalls'])}  flying at end "
         f"{r['vehicles_flying_at_window_end']}/{r['vehicles']}"
+        + (
+            f"  left FOLLOW in the window: {r['vehicles_left_follow_in_window']}"
+            if r.get("vehicles_left_follow_in_window")
+            else ""
+        )
         + (f"  aborted: {', '.join(map(str, r['aborted']))}" if r["aborted"] else ""),
         file=file,
         flush=True,

@@ -14,6 +14,7 @@ import time
 from pathlib import Path
 
 import pytest
+import yaml
 from hypothesis import given
 from hypothesis import strategies as st
 
@@ -291,6 +292,9 @@ def test_fleet_one_vehicle(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -
     assert v["cpu_pct"]["vehicle"] is not None and v["cpu_pct"]["vehicle"] > 0
     assert v["summary"]["setpoint_interval"]["count"] > 0
     assert v["app_exit_code"] == 130  # stopped by the bench's SIGINT, summary written
+    assert v["left_follow_in_window"] is False and run["vehicles_left_follow_in_window"] == 0
+    flown = yaml.safe_load((tmp_path / "fleet" / "n1" / "uav0" / "mission.yaml").read_text())
+    assert len(flown["waypoints"]) == 3 * (len(_base_waypoints()) + 1)  # --laps 3, out and back
     assert (tmp_path / "fleet" / "n1" / "uav0" / "log" / "summary.json").is_file()
 
     assert not any(_alive(pid) for pid in v["pids"].values())
@@ -298,6 +302,35 @@ def test_fleet_one_vehicle(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -
 
 
 MISSIONS = Path(__file__).resolve().parents[2] / "missions"
+
+
+def _base_waypoints() -> list[dict[str, float]]:
+    doc = yaml.safe_load((MISSIONS / "random_blocks.yaml").read_text())
+    return list(doc["waypoints"])
+
+
+def test_vehicle_mission_repeats_the_route_out_and_back(tmp_path: Path) -> None:
+    base = MISSIONS / "random_blocks.yaml"
+    out = fleet_bench._vehicle_mission(base, "uav3", tmp_path / "m.yaml", True, laps=2)
+    doc = yaml.safe_load(out.read_text())
+    lap = [*_base_waypoints(), {"north_m": 0.0, "east_m": 0.0}]
+    assert doc["waypoints"] == lap * 2 and doc["sensor"]["vehicle_id"] == "uav3"
+    plain = fleet_bench._vehicle_mission(base, "uav3", tmp_path / "p.yaml", False, laps=2)
+    assert yaml.safe_load(plain.read_text())["waypoints"] == _base_waypoints()
+
+
+def test_a_vehicle_that_leaves_follow_inside_the_window_is_flagged(tmp_path: Path) -> None:
+    v = fleet_bench._Vehicle("uav0", tmp_path, 0, follow_s=10.0)
+    (tmp_path / "log").mkdir()
+    lines = [
+        {"t_s": 10.0, "type": "state", "state": "follow"},
+        {"t_s": 11.0, "type": "command"},
+        {"t_s": 12.0, "type": "state", "state": "end_action"},
+    ]
+    (tmp_path / "log" / "flight.jsonl").write_text("".join(json.dumps(x) + "\n" for x in lines))
+    inside, _ = fleet_bench._vehicle_figures(v, (10.5, 20.0), 0.0, 50.0, None)
+    after, _ = fleet_bench._vehicle_figures(v, (10.5, 11.5), 0.0, 50.0, None)
+    assert inside["left_follow_in_window"] is True and after["left_follow_in_window"] is False
 
 
 def test_numba_warm_up_takes_a_geodetic_mission_without_home() -> None:
