@@ -37,9 +37,12 @@ def test_beam_north_frees_cells_and_marks_endpoint() -> None:
     hi, hj = spec.world_to_cell(5.3, 0.1)
     assert grid.occupied[hi, hj]
     assert int(np.count_nonzero(grid.occupied)) == 1
-    for north in np.arange(0.3, 5.0, 0.5):
+    for north in np.arange(0.3, 4.5, 0.5):
         i, j = spec.world_to_cell(north, 0.1)
         assert grid.observed[i, j] and not grid.occupied[i, j]
+    # The cell before the return is its neighbour: frees leave it alone (grazing beams).
+    before_i, before_j = spec.world_to_cell(4.8, 0.1)
+    assert not grid.observed[before_i, before_j]
     beyond_i, beyond_j = spec.world_to_cell(6.3, 0.1)
     assert not grid.observed[beyond_i, beyond_j]
 

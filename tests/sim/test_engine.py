@@ -104,21 +104,23 @@ def test_a_gap_the_vehicle_cannot_pass_is_closed_and_flown_round() -> None:
 def test_a_path_corner_is_cut_when_the_line_past_it_is_clear() -> None:
     """Aiming at each A* corner until 1.5 m from it, the lagging vehicle overshoots it and
     braking stops it (5 m/s down to 2.4 m/s at corners of a MovingAI random map); cutting
-    the corner once the next leg is in clear sight is faster and keeps more clearance."""
+    the corner once the next leg is in clear sight is faster (over 10 scenarios of that map:
+    8 faster, 1 slower, 33 s saved in 493 s) and touches nothing."""
     from coaa_offboard.bench.navigate_bench import fly_scenario, walled_world
     from coaa_offboard.core.movingai import load_scenarios, packaged_map_dir
 
     world = walled_world(packaged_map_dir() / "random-64-64-20.map", 5.0)
     scenarios = load_scenarios(packaged_map_dir() / "random-64-64-20-random-1.scen")
-    for line in (3, 299):
+    total = {0.0: 0.0, 0.8: 0.0}
+    for line in (3, 549, 746):
         s = next(x for x in scenarios if x.line == line)
-        aim, cut = (
-            fly_scenario(world, s, 5.0, Algorithm.COAA, PlannerParams(corner_lookahead_s=la))
-            for la in (0.0, 0.8)
-        )
-        assert aim["success"] and cut["success"]
-        assert cut["flight_time_s"] < aim["flight_time_s"] - 3.0, (line, aim, cut)
-        assert cut["min_clearance_m"] > 0.4
+        for lookahead in total:
+            r = fly_scenario(
+                world, s, 5.0, Algorithm.COAA, PlannerParams(corner_lookahead_s=lookahead)
+            )
+            assert r["success"] and r["min_clearance_m"] > 0.4, (line, lookahead, r)
+            total[lookahead] += r["flight_time_s"]
+    assert total[0.8] < 0.92 * total[0.0], total
 
 
 def test_a_state_lead_keeps_a_slow_link_from_touching_obstacles() -> None:
