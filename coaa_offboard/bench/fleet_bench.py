@@ -95,6 +95,33 @@ def proc_cpu_s(pid: int) -> float | None:
     return (int(fields[11]) + int(fields[12])) / _CLK_TCK  # fields 14 and 15 of stat(5)
 
 
+def proc_exec_s(pid: int) -> dict[int, float] | None:
+    """Run time of each thread of ``pid`` [s]: ``se.sum_exec_runtime``, the first field of
+    ``/proc/<pid>/task/<tid>/schedstat`` (nanoseconds, exact); None if it is gone.
+
+    ``proc_cpu_s`` (utime+stime) is sampled at the scheduler tick, and with an idle tick
+    stopped (NO_HZ) short wake-ups between ticks are mostly not charged: on this VM it
+    read about 25-35 % less than this for one vehicle's processes."""
+    out: dict[int, float] = {}
+    try:
+        tids = os.listdir(f"/proc/{pid}/task")
+    except OSError:
+        return None
+    for tid in tids:
+        try:
+            ns = Path(f"/proc/{pid}/task/{tid}/schedstat").read_text().split()[0]
+        except (OSError, IndexError):
+            continue  # the thread ended meanwhile
+        out[int(tid)] = int(ns) / 1e9
+    return out
+
+
+def exec_delta_s(before: Mapping[int, float], after: Mapping[int, float]) -> float:
+    """Run time between two :func:`proc_exec_s` samples [s]; a thread born in between
+    counts from 0, one that ended in between is lost (the pools here live all flight)."""
+    return sum(t1 - before.get(tid, 0.0) for tid, t1 in after.items())
+
+
 def machine_cpu_s() -> tuple[float, float]:
     """(busy, total) CPU seconds of the whole machine since boot, from ``/proc/stat``."""
     parts = Path("/proc/stat").read_text().splitlines()[0].split()[1:]
@@ -590,6 +617,8 @@ class _Vehicle:
     log_offset: int = 0
     cpu0: dict[str, float] = field(default_factory=dict)
     cpu1: dict[str, float] = field(default_factory=dict)
+    exec0: dict[str, dict[int, float]] = field(default_factory=dict)
+    exec1: dict[str, dict[int, float]] = field(default_factory=dict)
 
 
 def _spawn(cmd: list[str], log: Path) -> subprocess.Popen[bytes]:
@@ -747,7 +776,13 @@ def _vehicle_figures(
             return None
         return round(100.0 * (v.cpu1[role] - v.cpu0[role]) / span, 1)
 
+    def exact(role: str) -> float | None:
+        if role not in v.exec0 or role not in v.exec1 or span <= 0:
+            return None
+        return round(100.0 * exec_delta_s(v.exec0[role], v.exec1[role]) / span, 1)
+
     app_cpu, sim_cpu = cpu("app"), cpu("sim")
+    app_x, sim_x = exact("app"), exact("sim")
     sp = summary.get("setpoint_interval", {})
     figures = {
         "vehicle": v.name,
@@ -760,6 +795,11 @@ def _vehicle_figures(
             "app": app_cpu,
             "sim": sim_cpu,
             "vehicle": None if app_cpu is None or sim_cpu is None else round(app_cpu + sim_cpu, 1),
+        },
+        "cpu_exact_pct": {
+            "app": app_x,
+            "sim": sim_x,
+            "vehicle": None if app_x is None or sim_x is None else round(app_x + sim_x, 1),
         },
         "setpoints": len(cmd),
         "window": {
@@ -935,6 +975,9 @@ def run_fleet(
                     c = proc_cpu_s(p.pid) if p is not None else None
                     if c is not None:
                         v.cpu0[role] = c
+                    x = proc_exec_s(p.pid) if p is not None else None
+                    if x is not None:
+                        v.exec0[role] = x
             while time.monotonic() - t0 < duration_s:
                 if all(v.app is None or v.app.poll() is not None for v in vehicles):
                     break
@@ -951,6 +994,9 @@ def run_fleet(
                     c = proc_cpu_s(p.pid) if p is not None else None
                     if c is not None:
                         v.cpu1[role] = c
+                    x = proc_exec_s(p.pid) if p is not None else None
+                    if x is not None:
+                        v.exec1[role] = x
         finally:
             for cn in canaries:
                 cn.stop()
@@ -975,6 +1021,9 @@ def run_fleet(
         per.append(figures)
         lat_all.extend(lat)
     cpu_v = [p["cpu_pct"]["vehicle"] for p in per if p["cpu_pct"]["vehicle"] is not None]
+    cpu_x = [
+        p["cpu_exact_pct"]["vehicle"] for p in per if p["cpu_exact_pct"]["vehicle"] is not None
+    ]
     ours = sum(cpu_v)
     bench_cpu = (bench1.user + bench1.system - bench0.user - bench0.system) / span * 100.0
     machine = (busy1[0] - busy0[0]) / span * 100.0 if span > 0 else 0.0
@@ -1001,6 +1050,10 @@ def run_fleet(
         "cpu_per_vehicle_pct": {
             "mean": round(float(np.mean(cpu_v)), 1) if cpu_v else None,
             "max": round(max(cpu_v), 1) if cpu_v else None,
+        },
+        "cpu_per_vehicle_exact_pct": {
+            "mean": round(float(np.mean(cpu_x)), 1) if cpu_x else None,
+            "max": round(max(cpu_x), 1) if cpu_x else None,
         },
         "router_bench_process_cpu_pct": round(bench_cpu, 1),
         "machine_busy_pct": round(machine, 1),
@@ -1211,7 +1264,8 @@ def _print_run(r: dict[str, Any], file: TextIO) -> None:
     lat, sp, cpu = r["latency_ms"], r["setpoint_interval_p99_ms"], r["cpu_per_vehicle_pct"]
     print(
         f"N={r['vehicles']:>2}  window {r['window_s']:.0f} s  follow {r['vehicles_in_follow']}"
-        f"/{r['vehicles']}  CPU/vehicle {cpu['mean']}% (max {cpu['max']}%)  router "
+        f"/{r['vehicles']}  CPU/vehicle {cpu['mean']}% (max {cpu['max']}%; exact "
+        f"{r['cpu_per_vehicle_exact_pct']['mean']}%)  router "
         f"{r['router_bench_process_cpu_pct']}%  machine {r['machine_busy_pct']}% (others "
         f"{r['machine_busy_others_pct']}%)  scan->setpoint p50 {lat['p50']} ms p99 "
         f"{lat['p99']} ms  setpoint p99 {sp['window_max']} ms (summary {sp['summary_max']})"

@@ -10,6 +10,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import threading
 import time
 from pathlib import Path
 
@@ -290,6 +291,10 @@ def test_fleet_one_vehicle(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -
         assert m["cause_all_cpus"] in ("host", "app")
     assert v["latency_ms"]["count"] > 0
     assert v["cpu_pct"]["vehicle"] is not None and v["cpu_pct"]["vehicle"] > 0
+    exact = v["cpu_exact_pct"]
+    assert exact["app"] > 0 and exact["sim"] > 0
+    assert exact["vehicle"] == pytest.approx(exact["app"] + exact["sim"], abs=0.11)
+    assert run["cpu_per_vehicle_exact_pct"]["mean"] == exact["vehicle"]
     assert v["summary"]["setpoint_interval"]["count"] > 0
     assert v["app_exit_code"] == 130  # stopped by the bench's SIGINT, summary written
     assert v["left_follow_in_window"] is False and run["vehicles_left_follow_in_window"] == 0
@@ -307,6 +312,19 @@ MISSIONS = Path(__file__).resolve().parents[2] / "missions"
 def _base_waypoints() -> list[dict[str, float]]:
     doc = yaml.safe_load((MISSIONS / "random_blocks.yaml").read_text())
     return list(doc["waypoints"])
+
+
+def test_exact_thread_run_time_counts_this_thread_s_work() -> None:
+    before = fleet_bench.proc_exec_s(os.getpid())
+    assert before is not None and threading.get_native_id() in before
+    t_end = time.thread_time() + 0.05
+    while time.thread_time() < t_end:  # 50 ms of CPU on this thread
+        pass
+    after = fleet_bench.proc_exec_s(os.getpid())
+    assert after is not None
+    assert fleet_bench.exec_delta_s(before, after) >= 0.045
+    assert fleet_bench.exec_delta_s({}, {1: 2.0, 2: 0.5}) == 2.5  # threads born in between
+    assert fleet_bench.proc_exec_s(2**22 + 12345) is None
 
 
 def test_vehicle_mission_repeats_the_route_out_and_back(tmp_path: Path) -> None:
