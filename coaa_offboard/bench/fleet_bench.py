@@ -99,9 +99,8 @@ def proc_exec_s(pid: int) -> dict[int, float] | None:
     """Run time of each thread of ``pid`` [s]: ``se.sum_exec_runtime``, the first field of
     ``/proc/<pid>/task/<tid>/schedstat`` (nanoseconds, exact); None if it is gone.
 
-    ``proc_cpu_s`` (utime+stime) is sampled at the scheduler tick, and with an idle tick
-    stopped (NO_HZ) short wake-ups between ticks are mostly not charged: on this VM it
-    read about 25-35 % less than this for one vehicle's processes."""
+    ``proc_cpu_s`` (utime+stime) is sampled at the scheduler tick (250 Hz here); this one
+    is not, so it also counts short wake-ups that fall between ticks."""
     out: dict[int, float] = {}
     try:
         tids = os.listdir(f"/proc/{pid}/task")
