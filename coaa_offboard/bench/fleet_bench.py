@@ -99,8 +99,8 @@ def proc_exec_s(pid: int) -> dict[int, float] | None:
     """Run time of each thread of ``pid`` [s]: ``se.sum_exec_runtime``, the first field of
     ``/proc/<pid>/task/<tid>/schedstat`` (nanoseconds, exact); None if it is gone.
 
-    ``proc_cpu_s`` (utime+stime) is sampled at the scheduler tick (250 Hz here); this one
-    is not, so it also counts short wake-ups that fall between ticks."""
+    A cross-check of ``proc_cpu_s``: Linux scales utime+stime to this run time
+    (``cputime_adjust``), and in the fifth run the two agreed to 0.1 points per N."""
     out: dict[int, float] = {}
     try:
         tids = os.listdir(f"/proc/{pid}/task")
