@@ -17,7 +17,7 @@ from __future__ import annotations
 import argparse
 import json
 import tempfile
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
@@ -57,19 +57,30 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--max-time-s", type=float, default=600.0)
 
 
+FACTORY_MAP_RESOLUTION_M = 0.25
+"""The factory's learned-map cell size: ``planner.map_resolution_m`` of
+``missions/factory_floor.yaml`` (a test checks they agree). On 0.5 m cells a 1.5 m gap
+between a pillar and a rack looks as open to A* as a 2 m door; with the first flight's map
+the second then planned through such gaps, failed them and flew round (49.5 s against the
+first flight's 41.1 s); on 0.25 m cells 54.1 s then 42.4 s."""
+
+
 def fly(prior_dir: Path, seed: int = 0, max_time_s: float = 600.0) -> Phase1Runs:
     """Fly the factory twice (the second from the first's map, saved in ``prior_dir``) and
-    the estate route."""
+    the estate route; the factory on :data:`FACTORY_MAP_RESOLUTION_M` cells."""
     params = PlannerParams()
     config = SimConfig(max_time_s=max_time_s)
+    on_cells = SimConfig(max_time_s=max_time_s, map_resolution_m=FACTORY_MAP_RESOLUTION_M)
     factory = factory_floor(seed)
-    first = run_mission(factory, params, config)
+    first = run_mission(factory, params, on_cells)
     prior = prior_dir / PRIOR_NAME
     first.grid.save(prior)
     # What the second flight starts with: the same grid geometry, the prior merged in.
-    start_grid = OccupancyGrid(map_spec_for(factory, config.map_resolution_m, config.map_margin_m))
+    start_grid = OccupancyGrid(
+        map_spec_for(factory, on_cells.map_resolution_m, on_cells.map_margin_m)
+    )
     start_grid.load_prior(prior)
-    second = run_mission(factory, params, SimConfig(max_time_s=max_time_s, prior_map=prior))
+    second = run_mission(factory, params, replace(on_cells, prior_map=prior))
     estate = palm_estate(seed)
     return Phase1Runs(
         factory=factory,

@@ -57,3 +57,10 @@ def test_cli_json(capsys: pytest.CaptureFixture[str]) -> None:
     )  # fmt: skip
     assert code == (0 if ok else 1)
     assert result["factory"]["prior_occupied_cells"] > 0
+
+
+def test_factory_flies_its_mission_files_map_resolution() -> None:
+    from coaa_offboard.mission.loader import load_mission
+
+    mission = load_mission(Path(__file__).parents[2] / "missions" / "factory_floor.yaml")
+    assert mission.planner.map_resolution_m == phase1_bench.FACTORY_MAP_RESOLUTION_M
