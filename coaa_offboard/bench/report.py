@@ -434,7 +434,9 @@ def section_phase1(figures: Path, log: _Log) -> tuple[list[str], dict[str, Any]]
         "first flight learned (saved as `map_server` YAML+PGM, loaded with "
         "`SimConfig(prior_map=...)`; the second flight started with "
         f"{f['prior_occupied_cells']:,} occupied cells, exactly the first flight's "
-        f"{f['first_learned_occupied_cells']:,}). The palm-oil estate (seed 0) inventory "
+        f"{f['first_learned_occupied_cells']:,}), both on "
+        f"{phase1_bench.FACTORY_MAP_RESOLUTION_M:g} m map cells as in "
+        "`missions/factory_floor.yaml`. The palm-oil estate (seed 0, 0.5 m cells) inventory "
         "route: start, 2 waypoints, target.",
         "",
         "| flight | success | collisions | flight s | oracle s | flight/oracle | path m "
