@@ -19,6 +19,7 @@ Vectors are (north, east) in metres, per docs/frames.md.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import cast
 
@@ -295,10 +296,9 @@ def avoidance_command(
     d_prox_m: float,
     k_per_m: float,
     arrival_speed_limit_m_s: float = float("inf"),
-    speed_obstacles: ClosestObstacles | None = None,
+    speed_distance: Callable[[Vec], float] | None = None,
     push_obstacles: ClosestObstacles | None = None,
     push_prox_m: float | None = None,
-    speed_band_m: float | None = None,
 ) -> AvoidanceCommand:
     """The vector field of Eqs. 2-11 for one tick.
 
@@ -312,17 +312,15 @@ def avoidance_command(
         V_max, D_prox and the sigmoid steepness k.
     arrival_speed_limit_m_s
         Extra cap on V_a so that the vehicle can stop at a waypoint it must reach [m/s].
-    speed_obstacles
-        If given, Eq. 10 reads :func:`ahead_distance` of these obstacles along the heading
-        instead of D_1 (``SpeedLimit.AHEAD``).
+    speed_distance
+        If given, Eq. 10 reads ``speed_distance(heading)``, the obstacle distance along the
+        field's heading (e.g. :func:`corridor_distance`, ``SpeedLimit.CORRIDOR``), instead
+        of D_1.
     push_obstacles
         If given, the push-back of Eq. 9 points along :func:`balanced_away` of these
         obstacles instead of away from the closest one (``PushBack.BALANCED``).
     push_prox_m
         If given, the distance inside which the push-back acts (Eq. 8), instead of D_prox.
-    speed_band_m
-        With ``speed_obstacles``: Eq. 10 reads :func:`corridor_distance` with this half
-        width instead of :func:`ahead_distance` (``SpeedLimit.CORRIDOR``).
     """
     u_t2p = _unit(target_ne_m - position_ne_m)
     if obstacles.count == 0:
@@ -346,11 +344,7 @@ def avoidance_command(
         if push_obstacles is not None:
             away = balanced_away(push_obstacles, position_ne_m, d_push)
         heading = _unit(push * away + u_c)  # Eq. 9
-        d_speed = d1
-        if speed_obstacles is not None and speed_band_m is not None:
-            d_speed = corridor_distance(speed_obstacles, position_ne_m, heading, speed_band_m)
-        elif speed_obstacles is not None:
-            d_speed = ahead_distance(speed_obstacles, position_ne_m, heading)
+        d_speed = d1 if speed_distance is None else speed_distance(heading)
         v_a = sigmoid_speed(d_speed, v_max_m_s, d_prox_m, k_per_m)  # Eq. 10
     v_a = min(v_a, arrival_speed_limit_m_s)
     return AvoidanceCommand(

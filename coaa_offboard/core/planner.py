@@ -497,16 +497,9 @@ class Planner:
             return min(self.params.d_prox_m, 2.0 * self.inflation_m)
         return None
 
-    def _speed_obstacles(self) -> ClosestObstacles | None:
-        """The obstacles Eq. 10 reads ahead of the heading, None for the paper's D_1."""
-        return None if self.params.speed_limit is SpeedLimit.CLOSEST else self._near
-
-    def _speed_band_m(self) -> float | None:
-        """Half width of the corridor Eq. 10 reads with ``SpeedLimit.CORRIDOR``."""
-        return self.inflation_m if self.params.speed_limit is SpeedLimit.CORRIDOR else None
-
     def _speed_distance(self, position: Vec, heading: Vec, obstacles: ClosestObstacles) -> float:
-        """The obstacle distance Eq. 10 reads for ``heading``."""
+        """The obstacle distance Eq. 10 reads for ``heading`` (straight legs and the vector
+        field alike)."""
         limit = self.params.speed_limit
         if limit is SpeedLimit.AHEAD:
             return ahead_distance(self._near, position, heading)
@@ -546,6 +539,34 @@ class Planner:
             scan, scan_pose[0], scan_pose[1], scan_pose[2], self.params.r_obs_m
         )
         self.counters.mapping_cpu_s += time.process_time() - c0
+
+    def _begin_tick(
+        self,
+        state: VehicleState2D,
+        scan: Scan | None,
+        now_s: float,
+        scan_pose: tuple[float, float, float] | None,
+    ) -> tuple[int, Vec, bool]:
+        """The start every planner's tick shares: take the measured velocity, find where
+        the command will meet the vehicle (``_lead``), start the filter from the vehicle's
+        velocity on the first tick, integrate the scan.
+
+        Returns the index of this tick's first event, the position to steer from, and
+        whether the scan changed the map.
+        """
+        events_from = len(self.counters.events)
+        self._velocity = np.asarray(state.velocity_ne_m_s, dtype=np.float64)
+        position = self._lead(state)
+        if not self._initialised:
+            self.filter.reset(np.asarray(state.velocity_ne_m_s, dtype=np.float64))
+            self._on_first_tick(now_s)
+            self._initialised = True
+        map_version = self.grid.version
+        self._integrate(state, scan, scan_pose)
+        return events_from, position, self.grid.version != map_version
+
+    def _on_first_tick(self, now_s: float) -> None:
+        """Hook for subclasses."""
 
     def _lead(self, state: VehicleState2D) -> Vec:
         """Where the vehicle will be when this tick's command reaches it: ``state``'s
@@ -681,6 +702,9 @@ class CoaaPlanner(Planner):
         # block it: no scan changes the map then), and after that whenever the map changes.
         self._leg_unchecked = True
 
+    def _on_first_tick(self, now_s: float) -> None:
+        self._best_at_s = now_s
+
     def _on_new_leg(self, now_s: float) -> None:
         self._best_dist_m = float("inf")
         self._best_at_s = now_s
@@ -693,16 +717,7 @@ class CoaaPlanner(Planner):
         now_s: float,
         scan_pose: tuple[float, float, float] | None = None,
     ) -> PlannerOutput:
-        events_from = len(self.counters.events)
-        self._velocity = np.asarray(state.velocity_ne_m_s, dtype=np.float64)
-        position = self._lead(state)
-        if not self._initialised:
-            self.filter.reset(np.asarray(state.velocity_ne_m_s, dtype=np.float64))
-            self._best_at_s = now_s
-            self._initialised = True
-        map_version = self.grid.version
-        self._integrate(state, scan, scan_pose)
-        map_changed = self.grid.version != map_version
+        events_from, position, map_changed = self._begin_tick(state, scan, now_s, scan_pose)
         improved = self.params.trigger is Trigger.IMPROVED
         was_stuck = self.net.stuck if improved else self.stuck.stuck
         stuck = self.stuck.update(float(np.hypot(*state.velocity_ne_m_s)))
@@ -792,10 +807,9 @@ class CoaaPlanner(Planner):
             p.d_prox_m,
             p.sigmoid_k_per_m,
             self._arrival_limit(position, target, stops),
-            speed_obstacles=self._speed_obstacles(),
+            speed_distance=lambda heading: self._speed_distance(position, heading, obstacles),
             push_obstacles=self._near if p.push_back is PushBack.BALANCED else None,
             push_prox_m=self._push_prox_m(),
-            speed_band_m=self._speed_band_m(),
         )
         self._d1_m = cmd.d1_m
         self._v_a = cmd.speed_limit_m_s
@@ -881,13 +895,7 @@ class ContinuousAStarPlanner(Planner):
         now_s: float,
         scan_pose: tuple[float, float, float] | None = None,
     ) -> PlannerOutput:
-        events_from = len(self.counters.events)
-        self._velocity = np.asarray(state.velocity_ne_m_s, dtype=np.float64)
-        position = self._lead(state)
-        if not self._initialised:
-            self.filter.reset(np.asarray(state.velocity_ne_m_s, dtype=np.float64))
-            self._initialised = True
-        self._integrate(state, scan, scan_pose)
+        events_from, position, _ = self._begin_tick(state, scan, now_s, scan_pose)
         self.stuck.update(float(np.hypot(*state.velocity_ne_m_s)))
         self._advance_mission(position, now_s)
         if self.mode in (PlannerMode.DONE, PlannerMode.HOLD):
