@@ -801,12 +801,15 @@ class Executor:
         between, then starts the planner step whose output the next tick uses. The send
         time therefore depends only on the loop waking up, not on thread hand-offs."""
         cfg = self.config
-        loop = asyncio.get_running_loop()
         period = cfg.period_s
         if self.watchdog is not None:
             self.watchdog.arm()
         last_seq = 0
-        pending: asyncio.Future[PlannerOutput] | None = None
+        # A concurrent future, polled by the tick: ``run_in_executor`` would wrap it in an
+        # asyncio future whose completion wakes the loop through its self-pipe (a write
+        # on the planner thread and one more loop wake-up per step) only for the result to
+        # sit there until the next tick collects it.
+        pending: concurrent.futures.Future[PlannerOutput] | None = None
         pending_since = 0.0
         pending_scan: ScanStamp | None = None
         integrated: ScanStamp | None = None
@@ -938,8 +941,8 @@ class Executor:
                     math.radians(tel.yaw_deg),
                 )
                 plans, self._plans = self._plans, []
-                pending = loop.run_in_executor(
-                    self._planner_pool, self._step_planner, plans, state, scan, now, scan_pose
+                pending = self._planner_pool.submit(
+                    self._step_planner, plans, state, scan, now, scan_pose
                 )
                 pending_since = now
             self.tick_trace.append((t_due, t_woke, t_send, t_sent, time.perf_counter()))

@@ -30,7 +30,8 @@ from coaa_offboard.mock.modes import (
     base_mode,
 )
 from coaa_offboard.mock.params import ParamTable, decode_value
-from coaa_offboard.sim.vehicle import GRAVITY_M_S2, Setpoint, VehicleModel, VehicleParams
+from coaa_offboard.mock.truth import MockVehicle
+from coaa_offboard.sim.vehicle import GRAVITY_M_S2, Setpoint, VehicleParams, VehicleState
 
 _NAN = float("nan")
 
@@ -182,14 +183,16 @@ class AutopilotCore:
         self._t = t0_s
         self._dt = 1.0 / config.physics_rate_hz
         vp = config.vehicle_params or _vehicle_params_from(self.params)
-        self._model = VehicleModel(
+        self._model = MockVehicle(
             vp,
             initial_position_ned_m=config.initial_position_ned_m,
             initial_yaw_rad=math.radians(config.initial_yaw_deg),
             physics_dt_s=self._dt,
             t0_s=t0_s,
         )
-        self._state = self._model.state
+        # The truth as of the last sub-step, built when something reads it (the flight
+        # tasks, ``state``); the hot paths read the model's floats instead.
+        self._snapshot: VehicleState | None = self._model.state
         self._outbox: list[Outgoing] = []
         self.statustexts: list[StatusText] = []
         self._text_id = 0
@@ -244,6 +247,18 @@ class AutopilotCore:
     def state(self) -> Any:
         """The true vehicle state (``coaa_offboard.sim.vehicle.VehicleState``)."""
         return self._state
+
+    @property
+    def _state(self) -> VehicleState:
+        self._keep_snapshot()
+        assert self._snapshot is not None
+        return self._snapshot
+
+    def _keep_snapshot(self) -> None:
+        """Build the last sub-step's snapshot if nobody has yet: before ``set_armed``, so
+        that ``state.armed`` changes with the next sub-step, as it always did."""
+        if self._snapshot is None:
+            self._snapshot = self._model.state
 
     @property
     def ready(self) -> bool:
@@ -365,7 +380,8 @@ class AutopilotCore:
             dt = min(self._dt, now_s - self._t)
             self._update_logic()
             sp = self._current_setpoint()
-            self._state = self._model.step(sp, dt)
+            self._model.advance(sp, dt)
+            self._snapshot = None
             self._t += dt
             self._update_attitude(dt)
         self._t = max(self._t, now_s)
@@ -436,13 +452,9 @@ class AutopilotCore:
             self._disarm("Disarmed by landing")
 
     def _land_detector(self, now: float) -> None:
-        s = self._state
+        m = self._model
         if not self.in_air:
-            if (
-                self.armed
-                and not s.on_ground
-                and -float(s.position_ned_m[2]) > TAKEOFF_DETECT_ALT_M
-            ):
+            if self.armed and not m.on_ground and -m.position_ned_m[2] > TAKEOFF_DETECT_ALT_M:
                 self.in_air = True
                 self._ground_since = None
                 self._landed_t = None
@@ -450,7 +462,7 @@ class AutopilotCore:
                     self._took_off_since_arm = True
                 self.statustext(SEVERITY_INFO, "Takeoff detected")
             return
-        if s.on_ground:
+        if m.on_ground:
             if self._ground_since is None:
                 self._ground_since = now
             elif now - self._ground_since >= LAND_DETECT_S:
@@ -462,18 +474,19 @@ class AutopilotCore:
 
     def _update_attitude(self, dt: float) -> None:
         """Roll and pitch of the thrust vector that produces the acceleration."""
-        s = self._state
+        m = self._model
         if dt != self._alpha_dt[0]:  # nearly always the physics period: computed once
             self._alpha_dt = (dt, 1.0 - math.exp(-dt / 0.05))
         alpha = self._alpha_dt[1]
-        acc = s.acceleration_ned_m_s2.tolist()
+        acc = m.acceleration_ned_m_s2
         f = self._acc_f
         a_n = f[0] = f[0] + alpha * (acc[0] - f[0])
         a_e = f[1] = f[1] + alpha * (acc[1] - f[1])
         a_d = f[2] = f[2] + alpha * (acc[2] - f[2])
-        yaw = s.yaw_rad
-        up = max(GRAVITY_M_S2 - a_d, 0.1) if self.armed and not s.on_ground else GRAVITY_M_S2
-        if not self.armed or s.on_ground:
+        yaw = m.yaw_rad
+        on_ground = m.on_ground
+        up = max(GRAVITY_M_S2 - a_d, 0.1) if self.armed and not on_ground else GRAVITY_M_S2
+        if not self.armed or on_ground:
             a_n = a_e = 0.0
         fwd = math.cos(yaw) * a_n + math.sin(yaw) * a_e
         right = -math.sin(yaw) * a_n + math.cos(yaw) * a_e
@@ -530,6 +543,7 @@ class AutopilotCore:
             )
             return
         self.armed = True
+        self._keep_snapshot()
         self._model.set_armed(True)
         self._arm_t = self._t
         self._took_off_since_arm = False
@@ -543,6 +557,7 @@ class AutopilotCore:
 
     def _disarm(self, reason: str) -> None:
         self.armed = False
+        self._keep_snapshot()
         self._model.set_armed(False)
         self._arm_t = None
         self.failsafe_active = False
@@ -836,10 +851,10 @@ class AutopilotCore:
     def _msg_global_position_int(self) -> Any:
         if self.position_lost or not self._ready:
             return None
-        s = self._state
-        p, v = s.position_ned_m, s.velocity_ned_m_s
-        geo = ned_to_geodetic(self.config.home, float(p[0]), float(p[1]), float(p[2]))
-        hdg = round(math.degrees(s.yaw_rad) % 360.0 * 100.0) % 36000
+        m = self._model
+        p, v = m.position_ned_m, m.velocity_ned_m_s
+        geo = ned_to_geodetic(self.config.home, p[0], p[1], p[2])
+        hdg = round(math.degrees(m.yaw_rad) % 360.0 * 100.0) % 36000
         return mavlink.MAVLink_global_position_int_message(
             self._time_boot_ms(),
             round(geo.lat_deg * 1e7),
@@ -855,16 +870,10 @@ class AutopilotCore:
     def _msg_local_position_ned(self) -> Any:
         if self.position_lost or not self._ready:
             return None
-        s = self._state
-        p, v = s.position_ned_m, s.velocity_ned_m_s
+        m = self._model
+        p, v = m.position_ned_m, m.velocity_ned_m_s
         return mavlink.MAVLink_local_position_ned_message(
-            self._time_boot_ms(),
-            float(p[0]),
-            float(p[1]),
-            float(p[2]),
-            float(v[0]),
-            float(v[1]),
-            float(v[2]),
+            self._time_boot_ms(), p[0], p[1], p[2], v[0], v[1], v[2]
         )
 
     def _msg_attitude(self) -> Any:
@@ -911,12 +920,12 @@ class AutopilotCore:
     def _msg_gps_raw_int(self) -> Any:
         if not self._ready:
             return None
-        s = self._state
-        p, v = s.position_ned_m, s.velocity_ned_m_s
-        geo = ned_to_geodetic(self.config.home, float(p[0]), float(p[1]), float(p[2]))
+        m = self._model
+        p, v = m.position_ned_m, m.velocity_ned_m_s
+        geo = ned_to_geodetic(self.config.home, p[0], p[1], p[2])
         fix = 0 if self.position_lost else 3
-        speed = math.hypot(float(v[0]), float(v[1]))
-        cog = round(math.degrees(math.atan2(float(v[1]), float(v[0]))) % 360.0 * 100) % 36000
+        speed = math.hypot(v[0], v[1])
+        cog = round(math.degrees(math.atan2(v[1], v[0])) % 360.0 * 100) % 36000
         return mavlink.MAVLink_gps_raw_int_message(
             int(self.boot_s * 1e6),
             fix,

@@ -3,9 +3,11 @@
 Zenoh calls subscribers back on its own threads. :class:`ScanBridge` decodes each sample right
 there (a few microseconds of numpy), stores the result in a one-element latest-value slot
 under a lock held only for a pointer swap, and wakes the event loop with
-``loop.call_soon_threadsafe`` at most once per pending wake-up. The buffer is therefore
-bounded (one scan, one pending callback) however fast the sensor publishes or however slow
-the loop is, and a Zenoh thread never waits on the loop.
+``loop.call_soon_threadsafe`` at most once per pending wake-up, and only when the loop has
+something to wake for: a :meth:`ScanBridge.wait_next` waiting, or a bad payload to warn
+about. A control loop that polls :meth:`ScanBridge.latest` at its own tick is not woken once
+per scan. The buffer is therefore bounded (one scan, one pending callback) however fast the
+sensor publishes or however slow the loop is, and a Zenoh thread never waits on the loop.
 """
 
 from __future__ import annotations
@@ -152,6 +154,7 @@ class ScanBridge:
         self._latest: ScanSample | None = None
         self._consumed_seq = 0
         self._wake_pending = False
+        self._waiting = False  # a wait_next is (about to be) waiting on the event
         self._stats = ScanBridgeStats()
         # Loop-thread only.
         self._bad_at_last_warn = 0
@@ -223,8 +226,9 @@ class ScanBridge:
                     s.received + 1, s.good + 1, s.dropped_bad, s.superseded + superseded,
                     s.beams_invalidated + decoded.n_invalidated, s.last_error,
                 )  # fmt: skip
-            wake = not self._wake_pending
-            self._wake_pending = True
+            # Polled through latest() (the FOLLOW loop), a good scan needs no wake-up.
+            wake = (self._waiting or error is not None) and not self._wake_pending
+            self._wake_pending = self._wake_pending or wake
         loop = self._loop
         if wake and loop is not None:
             # A closed loop while Zenoh still delivers: nobody is waiting any more.
@@ -272,9 +276,13 @@ class ScanBridge:
                             self._consumed_seq = sample.seq
                             return sample
                         event.clear()
+                        self._waiting = True
                     await event.wait()
         except TimeoutError:
             return None
+        finally:
+            with self._lock:
+                self._waiting = False
 
     @property
     def last_good_s(self) -> float | None:
