@@ -405,9 +405,9 @@ def limit_approach(
     Each cell taken alone is a wall square to the line to it, so a wall alongside the
     vehicle, 2.5 m off, capped a 5 m/s flight past it at 3.8 m/s through the cells ~45
     degrees ahead, which the vehicle would never reach. With ``band_m``, only the cells the
-    vehicle would meet braking straight along the command or along its measured velocity
-    count: those less than ``band_m`` (to the cell's edge) off either line, ahead of the
-    vehicle or abeam.
+    vehicle could meet going from its measured velocity to the command count: those less
+    than ``band_m`` (to the cell's edge) off either line, ahead of the vehicle or abeam, and
+    those between the two lines (:func:`_in_band`).
     """
     v = np.array(velocity_ne_m_s, dtype=np.float64)
     if obstacles.count == 0:
@@ -438,21 +438,36 @@ def _in_band(
     obstacles: ClosestObstacles,
     position_ne_m: Vec,
     band_m: float,
-    *directions: Vec | None,
+    command_ne_m_s: Vec,
+    measured_ne_m_s: Vec | None,
 ) -> ClosestObstacles:
-    """The obstacles within ``band_m`` (to the cell edge, as ``distances_m``) of the ray from
-    the vehicle along any of ``directions``: abeam or ahead, not behind. A zero direction
-    keeps nothing; an obstacle inside ``band_m`` of the vehicle is kept always."""
+    """The obstacles the vehicle could meet going from its measured velocity to its command:
+    within ``band_m`` (to the cell edge, as ``distances_m``) of the ray from the vehicle along
+    either, abeam or ahead, not behind; and those between the two rays, which a vehicle
+    turning from one to the other sweeps (measured: flying north at 2.9 m/s, commanded east,
+    it curved into the rack end that neither ray passed within the band; factory, seed 2).
+    A zero direction keeps nothing; an obstacle inside ``band_m`` of the vehicle is kept
+    always."""
     diff = obstacles.points_ne_m - position_ne_m
     edge = np.maximum(np.hypot(diff[:, 0], diff[:, 1]) - obstacles.distances_m, 0.0)
     keep = obstacles.distances_m < band_m
-    for direction in directions:
+    rays = []
+    for direction in (command_ne_m_s, measured_ne_m_s):
         if direction is None:
             continue
         h = _unit(np.asarray(direction, dtype=np.float64))
         if not np.any(h):
             continue
+        rays.append(h)
         along = diff @ h
         across = np.abs(diff[:, 0] * h[1] - diff[:, 1] * h[0])
         keep |= (along > -edge) & (across - edge < band_m)
+    if len(rays) == 2 and float(rays[0] @ rays[1]) > -0.99:
+        # The wedge between the rays (the smaller angle; none when they are opposed, the
+        # vehicle then brakes along the measured ray).
+        h1, h2 = rays
+        turn = 1.0 if h1[0] * h2[1] - h1[1] * h2[0] >= 0.0 else -1.0
+        left_of_1 = turn * (h1[0] * diff[:, 1] - h1[1] * diff[:, 0]) >= 0.0
+        right_of_2 = turn * (diff[:, 0] * h2[1] - diff[:, 1] * h2[0]) >= 0.0
+        keep |= left_of_1 & right_of_2 & (diff @ (h1 + h2) > 0.0)
     return ClosestObstacles(obstacles.points_ne_m[keep], obstacles.distances_m[keep])

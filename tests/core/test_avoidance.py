@@ -238,6 +238,34 @@ def test_limit_approach_in_band_ignores_a_wall_the_vehicle_flies_past() -> None:
     assert slowed[1] < 1.0
 
 
+def test_limit_approach_in_band_brakes_for_what_a_turn_sweeps() -> None:
+    """Flying north at 2.9 m/s, commanded east: a rack end 1.1 m north-east lies more than
+    the band off both rays, but the vehicle turning from one to the other curves into it
+    (factory, seed 2: 0.35 m from it, a collision). The wedge between the rays counts; an
+    obstacle outside it, or behind the vehicle, does not."""
+    from coaa_offboard.core.avoidance import limit_approach
+
+    here, measured, command = np.zeros(2), np.array([2.9, 0.0]), np.array([0.0, 3.0])
+    corner = _obs((1.2, 1.4))
+    capped = limit_approach(
+        command, here, corner, 0.72, 2.5, 0.5, measured_ne_m_s=measured, band_m=0.9
+    )
+    u = np.array([1.2, 1.4]) / np.hypot(1.2, 1.4)
+    assert capped @ u < command @ u - 0.5  # the closing part towards the corner is cut
+    for elsewhere in ((-1.2, 1.4), (1.2, -1.4), (-1.5, -1.5)):  # outside the wedge
+        kept = limit_approach(
+            command, here, _obs(elsewhere), 0.72, 2.5, 0.5, measured_ne_m_s=measured, band_m=0.9
+        )
+        assert np.array_equal(kept, command), elsewhere
+    # Opposed rays (braking straight back) span no wedge, or a whole half plane would
+    # count: an obstacle off to the side that the reversing command closes on is free.
+    back = np.array([-3.0, 0.01])
+    side = limit_approach(
+        back, here, _obs((-1.0, 1.5)), 0.72, 2.5, 0.5, measured_ne_m_s=measured, band_m=0.9
+    )
+    assert np.array_equal(side, back)
+
+
 @settings(max_examples=60, deadline=None)
 @given(
     seed=st.integers(0, 10_000),
