@@ -482,7 +482,11 @@ def _worker_main(argv: Sequence[str]) -> int:
     ap.add_argument("--out", type=Path, required=True)
     ap.add_argument("--max-s", type=float, required=True)
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--nice", type=int, default=0)
     args = ap.parse_args(argv)
+    if args.nice:
+        # Before any thread starts: on Linux a nice value is per thread, and inherited.
+        os.nice(args.nice)
 
     from coaa_offboard.mission import load_mission
     from coaa_offboard.mock import LinkConfig, MockAutopilot, MockConfig
@@ -544,7 +548,8 @@ def _worker_main(argv: Sequence[str]) -> int:
     finally:
         mock.stop()
         tmp = args.out.with_suffix(".tmp")
-        tmp.write_text(json.dumps({"published_s": published_s}))
+        nice = os.getpriority(os.PRIO_PROCESS, 0)
+        tmp.write_text(json.dumps({"published_s": published_s, "nice": nice}))
         tmp.replace(args.out)
     return 0
 
@@ -760,9 +765,12 @@ def _vehicle_figures(
 
     misses = [miss(k, a, b) for k, (a, b) in enumerate(miss_iv)]
     published: list[float] = []
+    sim_nice: int | None = None
     pub_file = v.dir / "scans.json"
     if pub_file.is_file():
-        published = [float(x) for x in json.loads(pub_file.read_text())["published_s"]]
+        worker = json.loads(pub_file.read_text())
+        published = [float(x) for x in worker["published_s"]]
+        sim_nice = worker.get("nice")
     lat, superseded = scan_to_setpoint_ms(published, plan, cmd, transit_s, window)
     summary: dict[str, Any] = {}
     sfile = v.dir / "log" / "summary.json"
@@ -786,6 +794,7 @@ def _vehicle_figures(
     figures = {
         "vehicle": v.name,
         "pids": {"app": v.app.pid if v.app else None, "sim": v.sim.pid if v.sim else None},
+        "sim_nice": sim_nice,
         "app_exit_code": v.app.returncode if v.app else None,
         "reached_follow": v.follow_s is not None,
         # It finished the route (or stopped) before the window closed: fewer setpoints.
@@ -915,8 +924,11 @@ def run_fleet(
     return_leg: bool = True,
     stagger_s: float = 0.0,
     laps: int = 1,
+    sim_nice: int = 0,
 ) -> dict[str, Any]:
-    """Fly ``n`` vehicles for one measurement window; the per-N figures."""
+    """Fly ``n`` vehicles for one measurement window; the per-N figures.
+
+    ``sim_nice``: the nice value the sim workers run at (the apps run at the bench's)."""
     from coaa_offboard.app.sim_stack import free_udp_port
 
     nominal_ms = 1000.0 / NOMINAL_RATE_HZ
@@ -952,7 +964,7 @@ def run_fleet(
                         sys.executable, "-m", "coaa_offboard.bench.fleet_bench", "_sim",
                         "--mission", str(m), "--mavlink-port", str(v.mavlink_port),
                         "--zenoh-config", str(zconf), "--out", str(vdir / "scans.json"),
-                        "--max-s", f"{max_s:.0f}", "--seed", str(k),
+                        "--max-s", f"{max_s:.0f}", "--seed", str(k), "--nice", str(sim_nice),
                     ],
                     vdir / "sim.out",
                 )  # fmt: skip
@@ -1132,6 +1144,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--stagger-s", type=float, default=1.0, help="pause between vehicle starts [s] (1)"
     )
+    parser.add_argument(
+        "--sim-nice",
+        type=int,
+        default=0,
+        help="nice value of each vehicle's sim worker (0: as the apps). In flight the "
+        "autopilot and the sensor have CPUs of their own; here they share the app's",
+    )
     parser.add_argument("--scan-count", type=int, default=1000, help="scans for the scan bench")
     parser.add_argument("--no-scan-bench", action="store_true", help="skip the scan bench")
     parser.add_argument("--keep", type=Path, metavar="DIR", help="keep logs in DIR")
@@ -1160,6 +1179,9 @@ def run(args: argparse.Namespace) -> int:
     sizes = _sizes(args.vehicles)
     if args.laps < 1:
         print(f"coaa-bench fleet: --laps {args.laps}: expected at least 1", file=sys.stderr)
+        return 2
+    if not 0 <= args.sim_nice <= 19:
+        print(f"coaa-bench fleet: --sim-nice {args.sim_nice}: expected 0-19", file=sys.stderr)
         return 2
     if not args.mission.is_file():
         print(f"coaa-bench fleet: {args.mission}: mission file not found", file=sys.stderr)
@@ -1190,6 +1212,7 @@ def run(args: argparse.Namespace) -> int:
         "mission": str(args.mission),
         "return_leg": not args.no_return_leg,
         "laps": args.laps,
+        "sim_nice": args.sim_nice,
         "duration_s": args.duration_s,
         "rate_hz": NOMINAL_RATE_HZ,
         "deadline_miss_ms": MISS_FACTOR * 1000.0 / NOMINAL_RATE_HZ,
@@ -1219,6 +1242,7 @@ def run(args: argparse.Namespace) -> int:
                 return_leg=not args.no_return_leg,
                 stagger_s=args.stagger_s,
                 laps=args.laps,
+                sim_nice=args.sim_nice,
             )
             res["numba_warmup"] = warm
             out["runs"].append(res)

@@ -253,13 +253,14 @@ def test_fleet_one_vehicle(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -
     args = parser.parse_args(
         [
             *("--vehicles", "1", "--duration-s", "5", "--scan-count", "100", "--json"),
-            *("--keep", str(tmp_path / "fleet")),
+            *("--keep", str(tmp_path / "fleet"), "--sim-nice", "3"),
         ]
     )
     assert fleet_bench.run(args) == 0
     out = json.loads(capsys.readouterr().out)
 
     assert set(out) >= {"machine", "scan_bench", "runs", "largest_n_without_misses"}
+    assert out["sim_nice"] == 3
     assert "largest_n_without_app_misses" in out
     sb = out["scan_bench"]
     assert sb["bytes"] == 1524 and sb["latency_us"]["count"] > 0
@@ -283,6 +284,8 @@ def test_fleet_one_vehicle(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -
     assert run["misses_app"] <= run["misses_app_all_cpus"] <= run["deadline_misses"]
     assert run["ok_app"] == (run["misses_app"] == 0)
     (v,) = run["per_vehicle"]
+    # The worker ran at the bench's nice value plus 3 (it reports its own).
+    assert v["sim_nice"] == os.getpriority(os.PRIO_PROCESS, 0) + 3
     assert v["setpoints"] > 0 and v["window"]["setpoints"] > 0
     assert len(v["window"]["misses"]) == v["window"]["deadline_misses"]
     assert all(m["cause"] in ("host", "app") for m in v["window"]["misses"])
