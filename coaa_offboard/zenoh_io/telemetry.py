@@ -6,8 +6,10 @@ status are latest-value (a message replaced before the worker got to it is count
 superseded, the newest always goes out); events are kept in a bounded queue (the oldest are
 dropped and counted when it is full). A slow or stuck subscriber therefore costs the control
 loop nothing: at worst telemetry is dropped. State, command and planner messages that no
-subscriber matches are not even handed to the worker (counted as ``unmatched``; the check is
-Zenoh's matching status, ~1 us); events always go out.
+subscriber matches are not even handed to the worker (counted as ``unmatched``); events
+always go out. Whether a topic is matched is kept up to date by a Zenoh matching listener
+per publisher, so the check is a dict lookup: asking Zenoh (``matching_status``) each time
+took 0.8 us warm but 76 us (p50) at a 20 Hz loop's pace, three times a tick.
 
 :class:`StatusQueryable` answers ``z_get`` on ``coaa/<vehicle>/status`` and
 ``coaa/<vehicle>/map`` with the latest snapshot the app handed to it.
@@ -101,6 +103,14 @@ class TelemetryPublisher:
             )
             for topic in (STATE, COMMAND, PLANNER, EVENTS)
         }
+        # Written by Zenoh's matching callbacks, read by _submit (a bool per key: no lock).
+        self._matched: dict[str, bool] = {}
+        self._listeners: list[Any] = []
+        for topic in (STATE, COMMAND, PLANNER):
+            pub = self._publishers[topic]
+            self._listeners.append(pub.declare_matching_listener(self._on_matching(topic)))
+            # After the listener: a change from here on reaches it; one before is read here.
+            self._matched[topic] = has_subscribers(pub)
         self._cond = threading.Condition()
         # Guarded by _cond.
         self._slots: dict[str, dict[str, Any]] = {}
@@ -114,6 +124,19 @@ class TelemetryPublisher:
             target=self._run, name=f"coaa-telemetry-{vehicle_id}", daemon=True
         )
         self._worker.start()
+
+    def _on_matching(self, topic: str) -> Callable[[Any], None]:
+        def on_status(status: Any) -> None:  # on a Zenoh thread: only a store
+            self._matched[topic] = bool(getattr(status, "matching", status))
+
+        return on_status
+
+    def matched(self, topic: str) -> bool:
+        """Whether a subscriber matches ``topic``: as the matching listener last reported it
+        (state, command, planner: what submission goes by), Zenoh's status for events."""
+        if topic == EVENTS:
+            return has_subscribers(self._publishers[EVENTS])
+        return self._matched[topic]
 
     # -- control-loop side -------------------------------------------------------------------
 
@@ -130,7 +153,7 @@ class TelemetryPublisher:
     def _submit(self, topic: str, msg: Mapping[str, Any]) -> None:
         # Checked here rather than only on the worker: with nobody listening (the usual
         # case in a flight without a ground station) the worker is not woken at all.
-        unmatched = topic != EVENTS and not has_subscribers(self._publishers[topic])
+        unmatched = topic != EVENTS and not self._matched[topic]
         with self._cond:
             if self._closing:
                 return
@@ -226,6 +249,9 @@ class TelemetryPublisher:
             self._closing = True
             self._cond.notify_all()
         self._worker.join(timeout_s)
+        for listener in self._listeners:
+            undeclare(listener)
+        self._listeners.clear()
         for pub in self._publishers.values():
             undeclare(pub)
 

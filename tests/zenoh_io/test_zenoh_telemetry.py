@@ -72,9 +72,7 @@ def test_stock_subscriber_sees_all_topics(peer_pair: Pair, wait: Wait) -> None:
 
 
 def _has_sub(tel: TelemetryPublisher, topic: str) -> bool:
-    from coaa_offboard.zenoh_io.bridge import has_subscribers
-
-    return has_subscribers(tel._publishers[topic])
+    return tel.matched(topic)
 
 
 def test_latest_value_accounting_and_newest_delivered(peer_pair: Pair, wait: Wait) -> None:
@@ -93,6 +91,28 @@ def test_latest_value_accounting_and_newest_delivered(peer_pair: Pair, wait: Wai
     ks = [msg["k"] for _, msg, _ in got]
     assert ks[-1] == 199 and ks == sorted(ks)  # newest always goes out, in order
     assert [msg["seq"] for _, msg, _ in got] == [k + 1 for k in ks]
+
+
+def test_matching_follows_a_subscriber_that_comes_and_goes(peer_pair: Pair, wait: Wait) -> None:
+    """The matching listener's status is what submission goes by: a message sent while a
+    subscriber matches is published, one sent after it left is counted unmatched."""
+    a, b = peer_pair
+    with TelemetryPublisher(a, "uav2") as tel:
+        assert not tel.matched("telemetry/command")
+        tel.publish_command({"k": 0})
+        assert tel.stats().unmatched == 1
+        got, sub = _collect(b, "coaa/uav2/telemetry/command")
+        wait(lambda: tel.matched("telemetry/command"))
+        assert not tel.matched("telemetry/planner")  # another key: still unmatched
+        tel.publish_command({"k": 1})
+        assert tel.flush(5.0)
+        wait(lambda: len(got) == 1)
+        assert got[0][1]["k"] == 1
+        sub.undeclare()
+        wait(lambda: not tel.matched("telemetry/command"))
+        tel.publish_command({"k": 2})
+        stats = tel.stats()
+    assert (stats.submitted, stats.published, stats.unmatched) == (3, 1, 2)
 
 
 def test_unmatched_telemetry_is_not_encoded_but_events_are_sent(endpoint: str) -> None:
