@@ -473,6 +473,28 @@ def canary_figures(
 
 
 # ---------------------------------------------------------------------- sim worker
+def lower_priority(nice: int) -> None:
+    """Run this process at ``nice``, also against other sessions.
+
+    Call it before any thread starts: on Linux a nice value is per thread, and inherited.
+    With autogroup scheduling (``/proc/sys/kernel/sched_autogroup_enabled``, on here) every
+    session is its own CFS group, and each child of the bench starts a session: a thread's
+    nice value then only orders the threads inside it, and the group's own weight is its
+    autogroup's nice, set through ``/proc/self/autogroup``."""
+    os.nice(nice)
+    with contextlib.suppress(OSError):  # no autogroup support: the nice value is enough
+        Path("/proc/self/autogroup").write_text(f"{nice}\n")
+
+
+def autogroup_nice() -> int | None:
+    """This process's autogroup nice value, None without autogroup support."""
+    try:
+        text = Path("/proc/self/autogroup").read_text()
+    except OSError:
+        return None
+    return int(text.rsplit("nice", 1)[1])
+
+
 def _worker_main(argv: Sequence[str]) -> int:
     """One vehicle's mock PX4 + simulated rangefinder, a Zenoh client of the router."""
     ap = argparse.ArgumentParser(prog="fleet_bench _sim")
@@ -485,8 +507,7 @@ def _worker_main(argv: Sequence[str]) -> int:
     ap.add_argument("--nice", type=int, default=0)
     args = ap.parse_args(argv)
     if args.nice:
-        # Before any thread starts: on Linux a nice value is per thread, and inherited.
-        os.nice(args.nice)
+        lower_priority(args.nice)
 
     from coaa_offboard.mission import load_mission
     from coaa_offboard.mock import LinkConfig, MockAutopilot, MockConfig
@@ -549,7 +570,10 @@ def _worker_main(argv: Sequence[str]) -> int:
         mock.stop()
         tmp = args.out.with_suffix(".tmp")
         nice = os.getpriority(os.PRIO_PROCESS, 0)
-        tmp.write_text(json.dumps({"published_s": published_s, "nice": nice}))
+        group = autogroup_nice()
+        tmp.write_text(
+            json.dumps({"published_s": published_s, "nice": nice, "autogroup_nice": group})
+        )
         tmp.replace(args.out)
     return 0
 
@@ -766,11 +790,13 @@ def _vehicle_figures(
     misses = [miss(k, a, b) for k, (a, b) in enumerate(miss_iv)]
     published: list[float] = []
     sim_nice: int | None = None
+    sim_autogroup_nice: int | None = None
     pub_file = v.dir / "scans.json"
     if pub_file.is_file():
         worker = json.loads(pub_file.read_text())
         published = [float(x) for x in worker["published_s"]]
         sim_nice = worker.get("nice")
+        sim_autogroup_nice = worker.get("autogroup_nice")
     lat, superseded = scan_to_setpoint_ms(published, plan, cmd, transit_s, window)
     summary: dict[str, Any] = {}
     sfile = v.dir / "log" / "summary.json"
@@ -795,6 +821,7 @@ def _vehicle_figures(
         "vehicle": v.name,
         "pids": {"app": v.app.pid if v.app else None, "sim": v.sim.pid if v.sim else None},
         "sim_nice": sim_nice,
+        "sim_autogroup_nice": sim_autogroup_nice,
         "app_exit_code": v.app.returncode if v.app else None,
         "reached_follow": v.follow_s is not None,
         # It finished the route (or stopped) before the window closed: fewer setpoints.

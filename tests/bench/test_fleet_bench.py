@@ -284,8 +284,11 @@ def test_fleet_one_vehicle(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -
     assert run["misses_app"] <= run["misses_app_all_cpus"] <= run["deadline_misses"]
     assert run["ok_app"] == (run["misses_app"] == 0)
     (v,) = run["per_vehicle"]
-    # The worker ran at the bench's nice value plus 3 (it reports its own).
+    # The worker ran at the bench's nice value plus 3 (it reports its own), and so did its
+    # session's autogroup where the kernel has them.
     assert v["sim_nice"] == os.getpriority(os.PRIO_PROCESS, 0) + 3
+    if fleet_bench.autogroup_nice() is not None:
+        assert v["sim_autogroup_nice"] == 3
     assert v["setpoints"] > 0 and v["window"]["setpoints"] > 0
     assert len(v["window"]["misses"]) == v["window"]["deadline_misses"]
     assert all(m["cause"] in ("host", "app") for m in v["window"]["misses"])
