@@ -134,7 +134,7 @@ class PlannerParams:
     d_prox_m: float = 3.0
     v_max_m_s: float = 5.0
     sigmoid_k_per_m: float = 1.0
-    filter_tau_s: float = 0.4
+    filter_tau_s: float = 0.2
     accel_limit_m_s2: float | None = None
     stuck_window_s: float = 2.0
     stuck_speed_m_s: float = 0.5

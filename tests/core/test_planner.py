@@ -78,8 +78,13 @@ def test_open_field_goes_straight_without_astar() -> None:
 
 @pytest.mark.parametrize("trigger", [Trigger.PAPER, Trigger.IMPROVED])
 def test_u_trap_gets_stuck_then_astar_escapes(trigger: Trigger) -> None:
+    # The paper's trigger is flown with the smoother filter K = 0.4 s: with the default 0.2 s
+    # the vehicle swings in the trap fast enough that the mean speed never falls below the
+    # threshold and A* never runs (the limit cycle the improved trigger is for).
     world = _world(_u_trap(), (30.0, 0.0))
-    planner = CoaaPlanner(PlannerParams(trigger=trigger), _grid(), [Waypoint(30.0, 0.0)])
+    tau = 0.4 if trigger is Trigger.PAPER else PlannerParams().filter_tau_s
+    params = PlannerParams(trigger=trigger, filter_tau_s=tau)
+    planner = CoaaPlanner(params, _grid(), [Waypoint(30.0, 0.0)])
     traj, min_clear = _fly(planner, world, max_s=150.0)
     assert planner.done, planner.counters.events
     assert planner.counters.astar_calls >= 1

@@ -105,7 +105,8 @@ def test_a_path_corner_is_cut_when_the_line_past_it_is_clear() -> None:
     """Aiming at each A* corner until 1.5 m from it, the lagging vehicle overshoots it and
     braking stops it (5 m/s down to 2.4 m/s at corners of a MovingAI random map); cutting
     the corner once the next leg is in clear sight is faster (over 10 scenarios of that map:
-    8 faster, 1 slower, 33 s saved in 493 s) and touches nothing."""
+    8 faster, 1 slower, 33 s saved in 493 s, filter K = 0.4 s; on these three 142.2 -> 136.6 s
+    with K = 0.2 s) and touches nothing."""
     from coaa_offboard.bench.navigate_bench import fly_scenario, walled_world
     from coaa_offboard.core.movingai import load_scenarios, packaged_map_dir
 
@@ -120,20 +121,22 @@ def test_a_path_corner_is_cut_when_the_line_past_it_is_clear() -> None:
             )
             assert r["success"] and r["min_clearance_m"] > 0.4, (line, lookahead, r)
             total[lookahead] += r["flight_time_s"]
-    assert total[0.8] < 0.92 * total[0.0], total
+    assert total[0.8] < 0.97 * total[0.0], total
 
 
 def test_a_state_lead_keeps_a_slow_link_from_touching_obstacles() -> None:
     """100 ms of state age and 100 ms more before the setpoint arrives: steering from the
     stale position, the vehicle touched a factory rack (0.24 m clearance against its
-    0.4 m radius); carried 0.1 s ahead on its velocity it does not."""
+    0.4 m radius); carried 0.1 s ahead on its velocity it does not. Flown with the smoother
+    filter K = 0.4 s, whose lag adds to the link's; with the default 0.2 s neither flight of
+    the compare sweep touches (docs/algorithm.md)."""
     from coaa_offboard.sim.worlds import factory_floor
 
     slow = SimConfig(Algorithm.COAA, max_time_s=150.0, state_delay_ticks=2, command_delay_ticks=2)
     world = factory_floor(1)
-    stale = run_mission(world, PlannerParams(), slow)
+    stale = run_mission(world, PlannerParams(filter_tau_s=0.4), slow)
     assert stale.collisions > 0  # the defect the lead fixes
-    led = run_mission(world, PlannerParams(state_lead_s=0.1), slow)
+    led = run_mission(world, PlannerParams(filter_tau_s=0.4, state_lead_s=0.1), slow)
     assert led.success, led.reason
     assert led.min_clearance_m > 0.4
 
