@@ -18,7 +18,10 @@ def test_trips_once_when_feeds_stop_and_reports_the_freeze() -> None:
         calls.append(time.monotonic())
         held.set()
 
-    wd = CommandWatchdog(0.05, hold, poll_s=0.005)
+    # The deadline is far above the feed interval: a loaded CI machine has stalled this
+    # thread's 10 ms sleep past a 50 ms deadline.
+    deadline_s = 0.5
+    wd = CommandWatchdog(deadline_s, hold, poll_s=0.005)
     wd.start()
     try:
         wd.arm()
@@ -27,20 +30,20 @@ def test_trips_once_when_feeds_stop_and_reports_the_freeze() -> None:
             time.sleep(0.01)
         assert not held.is_set()
         last = wd.last_fresh_s
-        assert held.wait(2.0)
+        assert held.wait(5.0)
         time.sleep(0.1)
         assert len(calls) == 1  # latched: one hold per freeze
-        assert calls[0] - last >= 0.05
+        assert calls[0] - last >= deadline_s
         assert wd.tripped
         assert wd.take_trip() is None  # not finished until the loop feeds again
         # ...but the loop waking from the freeze can read how long it has lasted.
-        assert wd.frozen_for_s() >= 0.15
+        assert wd.frozen_for_s() >= deadline_s + 0.1
         wd.feed()
         assert wd.frozen_for_s() == 0.0
         trip = wd.take_trip()
         assert trip is not None
         assert trip.last_fresh_s == last
-        assert trip.frozen_s >= 0.15
+        assert trip.frozen_s >= deadline_s + 0.1
         assert not wd.tripped
     finally:
         wd.stop()
@@ -97,7 +100,8 @@ def _thread_clock() -> tuple[list[float], object]:
 
 def test_fed_watchdog_sleeps_until_the_deadline_instead_of_polling() -> None:
     looks, clock = _thread_clock()
-    wd = CommandWatchdog(0.1, lambda: None, poll_s=0.005, clock=clock)  # type: ignore[arg-type]
+    # Fed every 20 ms against a 0.3 s deadline, so a stalled test thread does not trip it.
+    wd = CommandWatchdog(0.3, lambda: None, poll_s=0.005, clock=clock)  # type: ignore[arg-type]
     wd.start()
     try:
         wd.arm()
@@ -111,7 +115,7 @@ def test_fed_watchdog_sleeps_until_the_deadline_instead_of_polling() -> None:
     finally:
         wd.stop()
     assert not wd.trips
-    # One look per deadline (6) plus slack for late wake-ups; polling every 5 ms gave 120.
+    # One look per deadline (2) plus slack for late wake-ups; polling every 5 ms gives 120.
     assert n_looks <= 20, n_looks
 
 
