@@ -197,7 +197,8 @@ def run(args: argparse.Namespace) -> int:
             f"collisions {m['collisions']}  ({m['reason']})"
         )
     print(
-        f"second run: {f['speedup']}x faster ({f['time_saved_s']:+.1f} s saved), started with "
+        f"second run: first/second flight time {f['speedup']} ({second_run_words(f)}), "
+        f"started with "
         f"{f['prior_occupied_cells']} occupied cells from the prior"
     )
     e = result["estate"]
@@ -209,3 +210,10 @@ def run(args: argparse.Namespace) -> int:
     for path in result.get("figures", []):
         print(f"wrote {path}")
     return 0 if ok else 1
+
+
+def second_run_words(factory: dict[str, Any]) -> str:
+    """What the second factory flight gained on the first: ``11.7 s saved`` or, when it
+    was slower, ``4.7 s slower``."""
+    saved = float(factory["time_saved_s"])
+    return f"{saved:.1f} s saved" if saved >= 0.0 else f"{-saved:.1f} s slower"

@@ -447,9 +447,16 @@ def section_phase1(figures: Path, log: _Log) -> tuple[list[str], dict[str, Any]]
         row("estate inventory route", runs.estate_run, e_oracle),
         "",
         f"Second factory flight: first/second flight time = **{_f(f['speedup'])}** "
-        f"({f['time_saved_s']:+.1f} s saved"
+        f"({phase1_bench.second_run_words(f)}"
         + ("" if runs.second.success else "; the second flight did not succeed")
-        + ").",
+        + ")."
+        + (
+            ""
+            if f["time_saved_s"] >= 0.0
+            else " A learned map is partial: what the first flight did not see is unknown, "
+            "and A* takes unknown cells as free, so the second flight can plan through space "
+            "the first never saw and find it longer than the way the first flew."
+        ),
         "",
         f"![Factory floor twice]({{fig}}/{pngs[0].name})",
         "",

@@ -64,3 +64,9 @@ def test_factory_flies_its_mission_files_map_resolution() -> None:
 
     mission = load_mission(Path(__file__).parents[2] / "missions" / "factory_floor.yaml")
     assert mission.planner.map_resolution_m == phase1_bench.FACTORY_MAP_RESOLUTION_M
+
+
+def test_second_run_words_say_saved_or_slower() -> None:
+    assert phase1_bench.second_run_words({"time_saved_s": 11.66}) == "11.7 s saved"
+    assert phase1_bench.second_run_words({"time_saved_s": -4.7}) == "4.7 s slower"
+    assert phase1_bench.second_run_words({"time_saved_s": 0.0}) == "0.0 s saved"
