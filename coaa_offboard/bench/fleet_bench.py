@@ -62,6 +62,7 @@ import contextlib
 import itertools
 import json
 import os
+import re
 import shutil
 import signal
 import subprocess
@@ -486,13 +487,17 @@ def lower_priority(nice: int) -> None:
         Path("/proc/self/autogroup").write_text(f"{nice}\n")
 
 
-def autogroup_nice() -> int | None:
-    """This process's autogroup nice value, None without autogroup support."""
+def autogroup_nice(path: Path = Path("/proc/self/autogroup")) -> int | None:
+    """This process's autogroup nice value, None without autogroup support.
+
+    Linux prints ``/autogroup-4 nice 0``; a kernel or sandbox that gives the file but not
+    that line (CI's machine had no "nice" in it) counts as no support."""
     try:
-        text = Path("/proc/self/autogroup").read_text()
+        text = path.read_text()
     except OSError:
         return None
-    return int(text.rsplit("nice", 1)[1])
+    m = re.search(r"\bnice\s+(-?\d+)", text)
+    return int(m.group(1)) if m else None
 
 
 def _worker_main(argv: Sequence[str]) -> int:

@@ -247,6 +247,24 @@ def test_a_canary_that_cannot_be_pinned_stops_them_all(tmp_path: Path) -> None:
     assert _children_of(os.getpid()) == []
 
 
+@pytest.mark.parametrize(
+    ("text", "nice"),
+    [
+        ("/autogroup-4 nice 0\n", 0),
+        ("/autogroup-17 nice -5\n", -5),
+        ("", None),
+        ("/autogroup-4\n", None),
+    ],
+)
+def test_autogroup_nice_reads_linux_s_line_and_nothing_else(
+    tmp_path: Path, text: str, nice: int | None
+) -> None:
+    f = tmp_path / "autogroup"
+    f.write_text(text)
+    assert fleet_bench.autogroup_nice(f) == nice
+    assert fleet_bench.autogroup_nice(tmp_path / "missing") is None
+
+
 def test_fleet_one_vehicle(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     parser = argparse.ArgumentParser()
     fleet_bench.add_arguments(parser)
