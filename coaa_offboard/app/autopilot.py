@@ -44,6 +44,10 @@ from coaa_offboard.mission.schema import VehicleHome
 
 _log = logging.getLogger(__name__)
 
+STREAM_RATES_HZ: dict[str, float] = {"attitude_euler": 10.0}
+"""MAVSDK ``set_rate_*`` requests made on connect [Hz]: ATTITUDE at the telemetry state's
+10 Hz (PX4 sends 100 Hz on the onboard link)."""
+
 
 class Mode(enum.Enum):
     """Flight modes the executor distinguishes (MAVSDK's names)."""
@@ -231,6 +235,20 @@ class MavsdkAutopilot:
         self._offboard = OffboardAsync(system)
         if not hasattr(self._offboard, "_plugin") or not hasattr(self._telemetry_plugin, "_plugin"):
             raise FlightError("this mavsdk build lacks the native plugin the watchdog needs")
+        await self._request_stream_rates()
+
+    async def _request_stream_rates(self) -> None:
+        """Ask the autopilot for ATTITUDE at the rate it is read (SET_MESSAGE_INTERVAL).
+
+        PX4 streams ATTITUDE at 100 Hz on the onboard link and MAVSDK parses every one, but
+        the app reads roll and pitch only for the 10 Hz telemetry state
+        (:meth:`attitude_battery`). Fewer messages cost less on both ends of the link. A
+        refusal is logged and the flight goes on at the autopilot's own rate."""
+        for name, rate_hz in STREAM_RATES_HZ.items():
+            try:
+                await getattr(self._telemetry_plugin, f"set_rate_{name}")(rate_hz)
+            except Exception as exc:
+                _log.warning("the autopilot refused %s at %.0f Hz: %s", name, rate_hz, exc)
 
     async def close(self) -> None:
         if self._mavsdk is not None:

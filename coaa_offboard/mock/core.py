@@ -387,6 +387,12 @@ class AutopilotCore:
         self._t = max(self._t, now_s)
         self._update_logic()
 
+    def stream_rate_hz(self, name: str) -> float:
+        """The rate a periodic message goes out at now, after any SET_MESSAGE_INTERVAL
+        (0 when disabled) [Hz]; ``name`` as in ``MockConfig.stream_rates_hz``."""
+        interval = self._streams[name].interval_s
+        return 1.0 / interval if interval > 0.0 else 0.0
+
     def next_stream_s(self) -> float:
         """When the next periodic message is due, on the caller's clock [s] (inf if none)."""
         return min(

@@ -47,6 +47,10 @@ def test_position_and_heading_stay_fresh_while_the_loop_is_blocked() -> None:
             await _until(lambda: abs(ap.telemetry().yaw_deg - 40.0) < 0.5, 5.0)
             await _until(lambda: ap.telemetry().mode is Mode.HOLD, 5.0)
             tel = ap.telemetry()
+            # connect() asked for ATTITUDE at the telemetry state's rate (the mock's own
+            # default is 50 Hz, PX4's 100 Hz).
+            assert px4.core.stream_rate_hz("ATTITUDE") == pytest.approx(10.0)
+            assert px4.core.stream_rate_hz("GLOBAL_POSITION_INT") == pytest.approx(50.0)
             assert tel.position_ned_m[:2] == pytest.approx((3.0, -2.0), abs=0.01)
             assert tel.velocity_ned_m_s == pytest.approx((0.0, 0.0, 0.0), abs=0.01)
             t_block = time.monotonic()
