@@ -27,6 +27,7 @@ import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
+from types import FrameType
 from typing import Any
 
 from coaa_offboard.app.autopilot import Autopilot, MavsdkAutopilot
@@ -219,11 +220,9 @@ async def run_flight(
         if on_executor is not None:
             on_executor(executor)
         loop = asyncio.get_running_loop()
-        installed: list[signal.Signals] = []
         for sig in (signal.SIGINT, signal.SIGTERM):
             with contextlib.suppress(NotImplementedError, RuntimeError, ValueError):
                 loop.add_signal_handler(sig, executor.request_stop, sig.name)
-                installed.append(sig)
         try:
             async with asyncio.TaskGroup() as tg:
                 side = [tg.create_task(zenoh_rec.run_state(executor.autopilot.telemetry, extras))]
@@ -241,8 +240,9 @@ async def run_flight(
             publisher.flush(1.0)
         finally:
             queryable.close()
-            for sig in installed:
-                loop.remove_signal_handler(sig)
+            # The handlers stay until the loop closes: a signal while the outputs below are
+            # written asks a finished flight to stop, which is nothing (Python's default
+            # handler would raise in the middle of summary.json instead).
             with contextlib.suppress(Exception):
                 await executor.autopilot.close()
     extra: dict[str, Any] = {
@@ -321,6 +321,44 @@ def build_parser() -> argparse.ArgumentParser:
     return ap
 
 
+class LateSignals:
+    """SIGINT and SIGTERM once the flight is over and its outputs are written, while the
+    simulated vehicle and sensor shut down: the first is reported and waited out (Python's
+    default would stop the teardown half-way with a traceback, and exit -2), a second one
+    stops at once. The exit code stays the flight's."""
+
+    SIGNALS = (signal.SIGINT, signal.SIGTERM)
+
+    def __init__(self) -> None:
+        self.received: list[str] = []
+        self._installed = False
+
+    def install(self) -> None:
+        for sig in self.SIGNALS:
+            signal.signal(sig, self._handle)
+        self._installed = True
+
+    def restore(self) -> None:
+        if self._installed:
+            signal.signal(signal.SIGINT, signal.default_int_handler)
+            signal.signal(signal.SIGTERM, signal.SIG_DFL)
+            self._installed = False
+
+    def _handle(self, signum: int, frame: FrameType | None) -> None:
+        name = signal.Signals(signum).name
+        if self.received:
+            self.restore()
+            if signum == signal.SIGINT:
+                raise KeyboardInterrupt
+            raise SystemExit(EXIT_SIGNAL[name])
+        self.received.append(name)
+        print(
+            f"coaa-fly: {name} after the flight: stopping the simulation "
+            "(send it again to stop at once)",
+            file=sys.stderr,
+        )
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:
@@ -353,6 +391,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         level=logging.INFO,
         format="%(asctime)s %(levelname)s %(name)s: %(message)s",
     )
+    late = LateSignals()
     try:
         if opts.sim:
             from coaa_offboard.app.sim_stack import SimStack
@@ -367,11 +406,14 @@ def main(argv: Sequence[str] | None = None) -> int:
                     file=sys.stderr,
                 )
                 outcome = asyncio.run(run_flight(mission, opts, sim_stack=stack))
+                late.install()  # the mock and the sensor stop next
         else:
             outcome = asyncio.run(run_flight(mission, opts))
     except ConfigError as exc:
         print(f"coaa-fly: {exc}", file=sys.stderr)
         return EXIT_USAGE
+    finally:
+        late.restore()
     r = outcome.result
     s = outcome.summary
     iv = s["setpoint_interval"]

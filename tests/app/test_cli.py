@@ -91,3 +91,61 @@ def test_sigint_mid_flight_exits_130_with_a_message(tmp_path: Path) -> None:
     events = [json.loads(x) for x in (log_dir / "flight.jsonl").read_text().splitlines()]
     names = [e["name"] for e in events if e["type"] == "event"]
     assert "stop_requested" in names and "stop_switched" in names
+
+
+def test_signals_after_the_flight_do_not_cut_its_outputs_short(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """A SIGINT while the finished flight writes its outputs, and another while the sim
+    stops: the mission's exit code, every output written, nothing raised."""
+    from coaa_offboard.app.flightlog import FlightLog
+    from coaa_offboard.app.sim_stack import SimStack
+
+    mission = tmp_path / "m.yaml"
+    extra = """\
+    sim:
+      world: {type: random, kind: scattered, seed: 1}
+    """
+    mission.write_text(mission_yaml("  - {north_m: 4.0, east_m: 0.0}", extra=extra))
+    sent: list[str] = []
+    write_outputs, stop = FlightLog.write_outputs, SimStack.stop
+
+    def interrupted_write(self: FlightLog, *args: object, **kwargs: object) -> object:
+        os.kill(os.getpid(), signal.SIGINT)
+        sent.append("outputs")
+        return write_outputs(self, *args, **kwargs)  # type: ignore[arg-type]
+
+    def interrupted_stop(self: SimStack) -> None:
+        os.kill(os.getpid(), signal.SIGINT)
+        sent.append("stop")
+        stop(self)
+
+    monkeypatch.setattr(FlightLog, "write_outputs", interrupted_write)
+    monkeypatch.setattr(SimStack, "stop", interrupted_stop)
+    log_dir = tmp_path / "log"
+    code = main([str(mission), "--sim", "--log-dir", str(log_dir), "--no-progress"])
+    err = capsys.readouterr().err
+    assert sent == ["outputs", "stop"]
+    assert code == 0, err
+    assert "SIGINT after the flight" in err
+    summary = json.loads((log_dir / "summary.json").read_text())
+    assert summary["exit_reason"] == "mission_complete"
+    for name in ("flight.jsonl", "learned_map.png", "learned_map.yaml"):
+        assert (log_dir / name).is_file()
+    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler
+
+
+def test_a_second_late_signal_stops_at_once() -> None:
+    from coaa_offboard.app.cli import LateSignals
+
+    late = LateSignals()
+    late.install()
+    try:
+        os.kill(os.getpid(), signal.SIGTERM)
+        assert late.received == ["SIGTERM"]
+        with pytest.raises(KeyboardInterrupt):
+            os.kill(os.getpid(), signal.SIGINT)
+        assert signal.getsignal(signal.SIGTERM) is signal.SIG_DFL
+    finally:
+        late.restore()
+    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler
