@@ -70,7 +70,7 @@ import sys
 import tempfile
 import threading
 import time
-from collections.abc import Iterator, Mapping, Sequence
+from collections.abc import Callable, Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from types import FrameType
@@ -471,6 +471,20 @@ def canary_figures(
         "stalled_ms": round(stalled * 1000.0, 1),
         "stalled_pct": round(100.0 * stalled / (t1 - t0), 2) if t1 > t0 else None,
     }
+
+
+def largest_n(
+    runs: Sequence[Mapping[str, Any]], ok: Callable[[Mapping[str, Any]], bool]
+) -> int | None:
+    """The largest fleet size that met the deadline together with every smaller size run
+    (None if the smallest did not): a larger N that passed after a smaller one missed is
+    luck of the moment on a shared machine, not capacity (``n_without_*`` lists them)."""
+    best: int | None = None
+    for run in sorted(runs, key=lambda r: int(r["vehicles"])):
+        if not ok(run):
+            break
+        best = int(run["vehicles"])
+    return best
 
 
 # ---------------------------------------------------------------------- sim worker
@@ -1286,14 +1300,20 @@ def run(args: argparse.Namespace) -> int:
         signal.signal(signal.SIGTERM, old)
         if own_dir:
             shutil.rmtree(workdir, ignore_errors=True)
-    ok = [r["vehicles"] for r in out["runs"] if r["ok"]]
-    out["largest_n_without_misses"] = max(ok) if ok else None
-    ok_app = [r["vehicles"] for r in out["runs"] if r["ok_app"]]
-    classified = all(r["ok_app"] is not None for r in out["runs"])
-    out["largest_n_without_app_misses"] = max(ok_app) if ok_app and classified else None
+    runs = out["runs"]
+    classified = all(r["ok_app"] is not None for r in runs)
+    out["largest_n_without_misses"] = largest_n(runs, lambda r: bool(r["ok"]))
+    out["n_without_misses"] = [r["vehicles"] for r in runs if r["ok"]]
+    out["largest_n_without_app_misses"] = (
+        largest_n(runs, lambda r: bool(r["ok_app"])) if classified else None
+    )
+    out["n_without_app_misses"] = [r["vehicles"] for r in runs if r["ok_app"]]
     # The stricter rule, by the time when every CPU was stalled at once (one unpinned canary).
-    ok_all = [r["vehicles"] for r in out["runs"] if r["ok_app"] and r["misses_app_all_cpus"] == 0]
-    out["largest_n_without_app_misses_all_cpus"] = max(ok_all) if ok_all and classified else None
+    out["largest_n_without_app_misses_all_cpus"] = (
+        largest_n(runs, lambda r: bool(r["ok_app"]) and r["misses_app_all_cpus"] == 0)
+        if classified
+        else None
+    )
     out["machine"]["loadavg_after"] = list(os.getloadavg())
     _print_table(out, sys.stderr if args.json else sys.stdout)
     if args.json:
@@ -1382,9 +1402,14 @@ def _print_table(out: dict[str, Any], file: TextIO) -> None:
             + tail,
             file=file,
         )
-    print(f"largest N without deadline misses: {out['largest_n_without_misses']}", file=file)
     print(
-        f"largest N without app-caused misses: {out['largest_n_without_app_misses']}",
+        f"largest N without deadline misses (and none at a smaller N): "
+        f"{out['largest_n_without_misses']}; sizes without: {out['n_without_misses']}",
+        file=file,
+    )
+    print(
+        f"largest N without app-caused misses (and none at a smaller N): "
+        f"{out['largest_n_without_app_misses']}; sizes without: {out['n_without_app_misses']}",
         file=file,
         flush=True,
     )

@@ -247,6 +247,13 @@ def test_a_canary_that_cannot_be_pinned_stops_them_all(tmp_path: Path) -> None:
     assert _children_of(os.getpid()) == []
 
 
+def test_largest_n_stops_at_the_first_size_that_missed() -> None:
+    runs = [{"vehicles": n, "ok": ok} for n, ok in ((10, True), (1, True), (4, True), (8, False))]
+    assert fleet_bench.largest_n(runs, lambda r: r["ok"]) == 4
+    assert fleet_bench.largest_n(runs, lambda r: r["vehicles"] > 1) is None
+    assert fleet_bench.largest_n(runs, lambda r: True) == 10
+
+
 @pytest.mark.parametrize(
     ("text", "nice"),
     [
@@ -280,6 +287,7 @@ def test_fleet_one_vehicle(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -
     assert set(out) >= {"machine", "scan_bench", "runs", "largest_n_without_misses"}
     assert out["sim_nice"] == 3
     assert "largest_n_without_app_misses" in out
+    assert out["n_without_misses"] == ([1] if out["runs"][0]["ok"] else [])
     sb = out["scan_bench"]
     assert sb["bytes"] == 1524 and sb["latency_us"]["count"] > 0
     assert sb["throughput"]["received"] > 0
