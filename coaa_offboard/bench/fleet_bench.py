@@ -96,6 +96,15 @@ def proc_cpu_s(pid: int) -> float | None:
     return (int(fields[11]) + int(fields[12])) / _CLK_TCK  # fields 14 and 15 of stat(5)
 
 
+def proc_nice(pid: int) -> int | None:
+    """The nice value of ``pid``'s main thread (field 19 of ``/proc/<pid>/stat``)."""
+    try:
+        text = Path(f"/proc/{pid}/stat").read_text()
+    except OSError:
+        return None
+    return int(text[text.rindex(")") + 2 :].split()[16])
+
+
 def proc_exec_s(pid: int) -> dict[int, float] | None:
     """Run time of each thread of ``pid`` [s]: ``se.sum_exec_runtime``, the first field of
     ``/proc/<pid>/task/<tid>/schedstat`` (nanoseconds, exact); None if it is gone.
@@ -501,6 +510,16 @@ def lower_priority(nice: int) -> None:
         Path("/proc/self/autogroup").write_text(f"{nice}\n")
 
 
+def set_priority(pid: int, nice: int) -> None:
+    """Add ``nice`` to the nice value of a child that has just started (it has no threads
+    yet; those it starts inherit it), as ``os.nice`` in the child would, and set its
+    session's autogroup to ``nice`` (see ``lower_priority``). A negative value needs
+    CAP_SYS_NICE."""
+    os.setpriority(os.PRIO_PROCESS, pid, os.getpriority(os.PRIO_PROCESS, pid) + nice)
+    with contextlib.suppress(OSError):
+        Path(f"/proc/{pid}/autogroup").write_text(f"{nice}\n")
+
+
 def autogroup_nice(path: Path = Path("/proc/self/autogroup")) -> int | None:
     """This process's autogroup nice value, None without autogroup support.
 
@@ -666,6 +685,8 @@ class _Vehicle:
     cpu1: dict[str, float] = field(default_factory=dict)
     exec0: dict[str, dict[int, float]] = field(default_factory=dict)
     exec1: dict[str, dict[int, float]] = field(default_factory=dict)
+    app_nice: int | None = None
+    app_autogroup_nice: int | None = None
 
 
 def _spawn(cmd: list[str], log: Path) -> subprocess.Popen[bytes]:
@@ -841,6 +862,8 @@ def _vehicle_figures(
         "pids": {"app": v.app.pid if v.app else None, "sim": v.sim.pid if v.sim else None},
         "sim_nice": sim_nice,
         "sim_autogroup_nice": sim_autogroup_nice,
+        "app_nice": v.app_nice,
+        "app_autogroup_nice": v.app_autogroup_nice,
         "app_exit_code": v.app.returncode if v.app else None,
         "reached_follow": v.follow_s is not None,
         # It finished the route (or stopped) before the window closed: fewer setpoints.
@@ -971,10 +994,12 @@ def run_fleet(
     stagger_s: float = 0.0,
     laps: int = 1,
     sim_nice: int = 0,
+    app_nice: int = 0,
 ) -> dict[str, Any]:
     """Fly ``n`` vehicles for one measurement window; the per-N figures.
 
-    ``sim_nice``: the nice value the sim workers run at (the apps run at the bench's)."""
+    ``sim_nice``: the nice value the sim workers run at; ``app_nice``: the apps' (0: the
+    bench's)."""
     from coaa_offboard.app.sim_stack import free_udp_port
 
     nominal_ms = 1000.0 / NOMINAL_RATE_HZ
@@ -1005,6 +1030,8 @@ def run_fleet(
                     ],
                     vdir / "app.out",
                 )  # fmt: skip
+                if app_nice:
+                    set_priority(v.app.pid, app_nice)
                 v.sim = _spawn(
                     [
                         sys.executable, "-m", "coaa_offboard.bench.fleet_bench", "_sim",
@@ -1028,6 +1055,9 @@ def run_fleet(
             for cn in canaries:
                 cn.cpu0 = cn.sample_cpu()
             for v in vehicles:
+                if v.app is not None:
+                    v.app_nice = proc_nice(v.app.pid)
+                    v.app_autogroup_nice = autogroup_nice(Path(f"/proc/{v.app.pid}/autogroup"))
                 for role, p in (("app", v.app), ("sim", v.sim)):
                     c = proc_cpu_s(p.pid) if p is not None else None
                     if c is not None:
@@ -1197,6 +1227,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="nice value of each vehicle's sim worker (0: as the apps). In flight the "
         "autopilot and the sensor have CPUs of their own; here they share the app's",
     )
+    parser.add_argument(
+        "--app-nice",
+        type=int,
+        default=0,
+        help="nice value of each app, and of its autogroup (0: the bench's; negative needs "
+        "root). A flight computer runs its control app above everything else",
+    )
     parser.add_argument("--scan-count", type=int, default=1000, help="scans for the scan bench")
     parser.add_argument("--no-scan-bench", action="store_true", help="skip the scan bench")
     parser.add_argument("--keep", type=Path, metavar="DIR", help="keep logs in DIR")
@@ -1229,6 +1266,16 @@ def run(args: argparse.Namespace) -> int:
     if not 0 <= args.sim_nice <= 19:
         print(f"coaa-bench fleet: --sim-nice {args.sim_nice}: expected 0-19", file=sys.stderr)
         return 2
+    if not -20 <= args.app_nice <= 19:
+        print(f"coaa-bench fleet: --app-nice {args.app_nice}: expected -20-19", file=sys.stderr)
+        return 2
+    if args.app_nice < 0 and os.geteuid() != 0:
+        print(
+            f"coaa-bench fleet: --app-nice {args.app_nice}: a negative nice value needs root "
+            "(CAP_SYS_NICE)",
+            file=sys.stderr,
+        )
+        return 2
     if not args.mission.is_file():
         print(f"coaa-bench fleet: {args.mission}: mission file not found", file=sys.stderr)
         return 2
@@ -1259,6 +1306,7 @@ def run(args: argparse.Namespace) -> int:
         "return_leg": not args.no_return_leg,
         "laps": args.laps,
         "sim_nice": args.sim_nice,
+        "app_nice": args.app_nice,
         "duration_s": args.duration_s,
         "rate_hz": NOMINAL_RATE_HZ,
         "deadline_miss_ms": MISS_FACTOR * 1000.0 / NOMINAL_RATE_HZ,
@@ -1289,6 +1337,7 @@ def run(args: argparse.Namespace) -> int:
                 stagger_s=args.stagger_s,
                 laps=args.laps,
                 sim_nice=args.sim_nice,
+                app_nice=args.app_nice,
             )
             res["numba_warmup"] = warm
             out["runs"].append(res)

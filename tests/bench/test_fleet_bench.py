@@ -278,7 +278,7 @@ def test_fleet_one_vehicle(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -
     args = parser.parse_args(
         [
             *("--vehicles", "1", "--duration-s", "5", "--scan-count", "100", "--json"),
-            *("--keep", str(tmp_path / "fleet"), "--sim-nice", "3"),
+            *("--keep", str(tmp_path / "fleet"), "--sim-nice", "3", "--app-nice", "2"),
         ]
     )
     assert fleet_bench.run(args) == 0
@@ -315,6 +315,9 @@ def test_fleet_one_vehicle(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -
     assert v["sim_nice"] == os.getpriority(os.PRIO_PROCESS, 0) + 3
     if fleet_bench.autogroup_nice() is not None:
         assert v["sim_autogroup_nice"] == 3
+        assert v["app_autogroup_nice"] == 2
+    assert v["app_nice"] == os.getpriority(os.PRIO_PROCESS, 0) + 2
+    assert out["app_nice"] == 2
     assert v["setpoints"] > 0 and v["window"]["setpoints"] > 0
     assert len(v["window"]["misses"]) == v["window"]["deadline_misses"]
     assert all(m["cause"] in ("host", "app") for m in v["window"]["misses"])
@@ -408,3 +411,16 @@ def test_a_mission_without_a_sim_world_exits_2_before_starting_anything(
     args = parser.parse_args(["--mission", str(MISSIONS / "estate_route.plan"), "--vehicles", "1"])
     assert fleet_bench.run(args) == 2
     assert "sim: expected a sim section" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize(
+    ("flags", "says"),
+    [(["--sim-nice", "-1"], "--sim-nice -1"), (["--app-nice", "20"], "--app-nice 20")],
+)
+def test_a_nice_value_out_of_range_exits_2(
+    flags: list[str], says: str, capsys: pytest.CaptureFixture[str]
+) -> None:
+    parser = argparse.ArgumentParser()
+    fleet_bench.add_arguments(parser)
+    assert fleet_bench.run(parser.parse_args(["--vehicles", "1", *flags])) == 2
+    assert says in capsys.readouterr().err
