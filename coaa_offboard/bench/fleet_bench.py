@@ -131,13 +131,19 @@ def exec_delta_s(before: Mapping[int, float], after: Mapping[int, float]) -> flo
     return sum(t1 - before.get(tid, 0.0) for tid, t1 in after.items())
 
 
-def machine_cpu_s() -> tuple[float, float]:
-    """(busy, total) CPU seconds of the whole machine since boot, from ``/proc/stat``."""
-    parts = Path("/proc/stat").read_text().splitlines()[0].split()[1:]
+def machine_cpu_s(stat_text: str | None = None) -> tuple[float, float, float]:
+    """(busy, total, steal) CPU seconds of the whole machine since boot, from the ``cpu``
+    line of ``/proc/stat`` (user nice system idle iowait irq softirq steal).
+
+    Busy counts steal: time the hypervisor gave this VM's vCPUs to someone else, in slices
+    too short for the canaries to see as a stall, which the fleet cannot use either."""
+    text = Path("/proc/stat").read_text() if stat_text is None else stat_text
+    parts = text.splitlines()[0].split()[1:]
     ticks = [int(x) for x in parts[:8]]
     total = sum(ticks)
     idle = ticks[3] + ticks[4]
-    return (total - idle) / _CLK_TCK, total / _CLK_TCK
+    steal = ticks[7] if len(ticks) > 7 else 0
+    return (total - idle) / _CLK_TCK, total / _CLK_TCK, steal / _CLK_TCK
 
 
 def _pct(values: Sequence[float], q: float) -> float | None:
@@ -1114,6 +1120,7 @@ def run_fleet(
     ours = sum(cpu_v)
     bench_cpu = (bench1.user + bench1.system - bench0.user - bench0.system) / span * 100.0
     machine = (busy1[0] - busy0[0]) / span * 100.0 if span > 0 else 0.0
+    steal = (busy1[2] - busy0[2]) / span * 100.0 if span > 0 else 0.0
     sp99 = [p["window"]["interval_p99_ms"] for p in per if p["window"]["interval_p99_ms"]]
     sum99 = [
         p["summary"]["setpoint_interval"].get("p99_ms")
@@ -1144,7 +1151,9 @@ def run_fleet(
         },
         "router_bench_process_cpu_pct": round(bench_cpu, 1),
         "machine_busy_pct": round(machine, 1),
-        "machine_busy_others_pct": round(machine - ours - bench_cpu, 1),
+        # Others' jobs: the busy time that is neither ours nor stolen by the hypervisor.
+        "machine_busy_others_pct": round(machine - ours - bench_cpu - steal, 1),
+        "machine_steal_pct": round(steal, 1),
         "latency_ms": {
             "p50": _pct(lat_all, 50),
             "p99": _pct(lat_all, 99),
@@ -1391,7 +1400,8 @@ def _print_run(r: dict[str, Any], file: TextIO) -> None:
         f"/{r['vehicles']}  CPU/vehicle {cpu['mean']}% (max {cpu['max']}%; exact "
         f"{r['cpu_per_vehicle_exact_pct']['mean']}%)  router "
         f"{r['router_bench_process_cpu_pct']}%  machine {r['machine_busy_pct']}% (others "
-        f"{r['machine_busy_others_pct']}%)  scan->setpoint p50 {lat['p50']} ms p99 "
+        f"{r['machine_busy_others_pct']}%, stolen by the hypervisor "
+        f"{r['machine_steal_pct']}%)  scan->setpoint p50 {lat['p50']} ms p99 "
         f"{lat['p99']} ms  setpoint p99 {sp['window_max']} ms (summary {sp['summary_max']})"
         f"  misses {r['deadline_misses']} ({r['miss_rate_pct']}%, "
         f"{r['vehicles_missing_deadline']} vehicles; host {r['misses_host']}, app "

@@ -247,6 +247,14 @@ def test_a_canary_that_cannot_be_pinned_stops_them_all(tmp_path: Path) -> None:
     assert _children_of(os.getpid()) == []
 
 
+def test_machine_cpu_counts_steal_as_busy_and_reports_it() -> None:
+    tick = 1.0 / os.sysconf("SC_CLK_TCK")
+    busy, total, steal = fleet_bench.machine_cpu_s("cpu  100 0 50 800 10 0 5 35 0 0\ncpu0 1\n")
+    assert busy == pytest.approx(190 * tick)  # all but idle and iowait
+    assert total == pytest.approx(1000 * tick)
+    assert steal == pytest.approx(35 * tick)
+
+
 def test_largest_n_stops_at_the_first_size_that_missed() -> None:
     runs = [{"vehicles": n, "ok": ok} for n, ok in ((10, True), (1, True), (4, True), (8, False))]
     assert fleet_bench.largest_n(runs, lambda r: r["ok"]) == 4
@@ -318,6 +326,7 @@ def test_fleet_one_vehicle(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -
         assert v["app_autogroup_nice"] == 2
     assert v["app_nice"] == os.getpriority(os.PRIO_PROCESS, 0) + 2
     assert out["app_nice"] == 2
+    assert run["machine_steal_pct"] >= 0.0
     assert v["setpoints"] > 0 and v["window"]["setpoints"] > 0
     assert len(v["window"]["misses"]) == v["window"]["deadline_misses"]
     assert all(m["cause"] in ("host", "app") for m in v["window"]["misses"])
