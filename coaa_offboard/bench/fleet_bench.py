@@ -86,23 +86,27 @@ _CLK_TCK = os.sysconf("SC_CLK_TCK")
 
 
 # ---------------------------------------------------------------------------- helpers
-def proc_cpu_s(pid: int) -> float | None:
-    """utime + stime of ``pid`` from ``/proc/<pid>/stat`` [s]; None if it is gone."""
+def _stat_fields(pid: int) -> list[str] | None:
+    """``/proc/<pid>/stat`` from its field 3 on (after the command name); None if gone."""
     try:
         text = Path(f"/proc/{pid}/stat").read_text()
     except OSError:
         return None
-    fields = text[text.rindex(")") + 2 :].split()
+    return text[text.rindex(")") + 2 :].split()
+
+
+def proc_cpu_s(pid: int) -> float | None:
+    """utime + stime of ``pid`` from ``/proc/<pid>/stat`` [s]; None if it is gone."""
+    fields = _stat_fields(pid)
+    if fields is None:
+        return None
     return (int(fields[11]) + int(fields[12])) / _CLK_TCK  # fields 14 and 15 of stat(5)
 
 
 def proc_nice(pid: int) -> int | None:
     """The nice value of ``pid``'s main thread (field 19 of ``/proc/<pid>/stat``)."""
-    try:
-        text = Path(f"/proc/{pid}/stat").read_text()
-    except OSError:
-        return None
-    return int(text[text.rindex(")") + 2 :].split()[16])
+    fields = _stat_fields(pid)
+    return None if fields is None else int(fields[16])
 
 
 def proc_exec_s(pid: int) -> dict[int, float] | None:
