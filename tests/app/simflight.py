@@ -17,6 +17,7 @@ from coaa_offboard.app.executor import Executor
 from coaa_offboard.app.sim_stack import SimStack, free_udp_port
 from coaa_offboard.core.gridspec import GridSpec
 from coaa_offboard.mission.schema import Mission
+from coaa_offboard.mock import Px4Mode
 from coaa_offboard.sim.world import World
 
 
@@ -36,11 +37,20 @@ def open_world(
 
 @dataclass
 class Truth:
-    """Mock ground truth sampled at ~100 Hz: time [s, monotonic], NED position, speed."""
+    """Mock ground truth sampled at ~100 Hz on a thread of its own: time [s, monotonic], NED
+    position, speed, PX4 mode."""
 
     t: list[float] = field(default_factory=list)
     p: list[tuple[float, float, float]] = field(default_factory=list)
     speed: list[float] = field(default_factory=list)
+    mode: list[Px4Mode] = field(default_factory=list)
+
+    def first(self, mode: Px4Mode, after_s: float) -> float | None:
+        """When the vehicle was first seen in ``mode`` after ``after_s`` [s]."""
+        for t, m in zip(self.t, self.mode, strict=True):
+            if t >= after_s and m is mode:
+                return t
+        return None
 
     def at(self, t_s: float) -> np.ndarray[Any, np.dtype[np.float64]]:
         k = int(np.searchsorted(np.asarray(self.t), t_s))
@@ -82,6 +92,7 @@ def fly_sim(
                 truth.t.append(time.monotonic())
                 truth.p.append(tuple(float(v) for v in s.position_ned_m))  # type: ignore[arg-type]
                 truth.speed.append(float(np.hypot(*s.velocity_ned_m_s[:2])))
+                truth.mode.append(mock.mode)
 
         sampler = threading.Thread(target=sample, daemon=True)
         sampler.start()

@@ -107,12 +107,14 @@ def test_stop_request_mid_flight_holds_then_hold_mode_within_1s(tmp_path: Path) 
         await until(lambda: ex.state is State.FOLLOW and _speed(stack) > 3.0)
         marks["stop"] = time.monotonic()
         ex.request_stop("SIGINT")  # what the SIGINT handler calls
-        assert stack.mock is not None
-        mock = stack.mock
-        await until(lambda: mock.mode is Px4Mode.HOLD, 5.0)
-        marks["hold"] = time.monotonic()
 
     out, truth, _, _ = fly_sim(mission, tmp_path, during=stop)
+    # When the vehicle was in HOLD, from the truth thread. Polled from the event loop, it
+    # was seen 0.36 s after the app's own stop_switched event on a loaded CI: the poll was
+    # late, not the vehicle.
+    hold = truth.first(Px4Mode.HOLD, marks["stop"])
+    assert hold is not None
+    marks["hold"] = hold
     assert out.result.exit_reason == "interrupted" and out.exit_code == 130
     assert "SIGINT" in out.result.message
     events = [
