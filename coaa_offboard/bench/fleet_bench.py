@@ -492,6 +492,21 @@ def canary_figures(
     }
 
 
+def package_versions() -> dict[str, str | None]:
+    """Python's and the installed versions of the packages the fleet's figures depend on
+    (None if one is missing): a dependency's new release can move them, as the scan bench
+    may have done between the sixth and seventh runs."""
+    from importlib import metadata
+
+    out: dict[str, str | None] = {"python": sys.version.split()[0]}
+    for dist in ("eclipse-zenoh", "mavsdk", "pymavlink", "numpy", "numba", "scipy"):
+        try:
+            out[dist] = metadata.version(dist)
+        except metadata.PackageNotFoundError:
+            out[dist] = None
+    return out
+
+
 def largest_n(
     runs: Sequence[Mapping[str, Any]], ok: Callable[[Mapping[str, Any]], bool]
 ) -> int | None:
@@ -1315,6 +1330,7 @@ def run(args: argparse.Namespace) -> int:
 
     out: dict[str, Any] = {
         "machine": {"cpus": os.cpu_count(), "loadavg_before": list(os.getloadavg())},
+        "versions": package_versions(),
         "mission": str(args.mission),
         "return_leg": not args.no_return_leg,
         "laps": args.laps,

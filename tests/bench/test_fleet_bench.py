@@ -12,6 +12,7 @@ import json
 import os
 import threading
 import time
+from importlib import metadata
 from pathlib import Path
 
 import pytest
@@ -327,6 +328,8 @@ def test_fleet_one_vehicle(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -
     assert v["app_nice"] == os.getpriority(os.PRIO_PROCESS, 0) + 2
     assert out["app_nice"] == 2
     assert run["machine_steal_pct"] >= 0.0
+    assert out["versions"]["eclipse-zenoh"] == metadata.version("eclipse-zenoh")
+    assert out["versions"]["python"].startswith("3.")
     assert v["setpoints"] > 0 and v["window"]["setpoints"] > 0
     assert len(v["window"]["misses"]) == v["window"]["deadline_misses"]
     assert all(m["cause"] in ("host", "app") for m in v["window"]["misses"])
