@@ -530,9 +530,7 @@ def lower_priority(nice: int) -> None:
     session is its own CFS group, and each child of the bench starts a session: a thread's
     nice value then only orders the threads inside it, and the group's own weight is its
     autogroup's nice, set through ``/proc/self/autogroup``."""
-    os.nice(nice)
-    with contextlib.suppress(OSError):  # no autogroup support: the nice value is enough
-        Path("/proc/self/autogroup").write_text(f"{nice}\n")
+    set_priority(os.getpid(), nice)
 
 
 def set_priority(pid: int, nice: int) -> None:
@@ -541,7 +539,7 @@ def set_priority(pid: int, nice: int) -> None:
     session's autogroup to ``nice`` (see ``lower_priority``). A negative value needs
     CAP_SYS_NICE."""
     os.setpriority(os.PRIO_PROCESS, pid, os.getpriority(os.PRIO_PROCESS, pid) + nice)
-    with contextlib.suppress(OSError):
+    with contextlib.suppress(OSError):  # no autogroup support: the nice value is enough
         Path(f"/proc/{pid}/autogroup").write_text(f"{nice}\n")
 
 
