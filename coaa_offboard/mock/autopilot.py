@@ -354,35 +354,39 @@ class MockAutopilot:
             raise
 
     def _loop(self) -> None:
-        """Wake when a datagram arrives, a stream message is due, a delayed datagram is
-        released, or after ``MAX_SLEEP_S``; step the model to now (in physics-rate
-        sub-steps) every time. PX4 SITL's streams are on a fixed schedule, so waking for
-        them rather than at the physics rate changes no message time, and the model's
-        integration step stays ``1 / physics_rate_hz``: 50-80 wake-ups a second instead of
-        200 plus one per datagram."""
+        """Wake when a datagram arrives, on a stream tick with a message due
+        (``AutopilotCore.next_stream_s``), when a delayed datagram is released, or after
+        ``MAX_SLEEP_S``; step the model to now (in physics-rate sub-steps) every time. The
+        streams leave on the ticks of PX4's MAVLink main loop rather than each at its own
+        time, so that they share wake-ups (50 a second with the default rates, plus one per
+        datagram, instead of 200 at the physics rate), and the model's integration step
+        stays ``1 / physics_rate_hz``."""
         core = self._core_or_raise()
         selector = selectors.DefaultSelector()
         for link in self._links:
             selector.register(link.sock, selectors.EVENT_READ, link)
+        readable = list(self._links)
         try:
             while not self._stop.is_set():
                 now = time.monotonic()
                 self.wakeups += 1
                 with self._lock:
-                    self._deliver_inbound(core, now, self._receive(now))
+                    self._deliver_inbound(core, now, self._receive(now, readable))
                     self._scheduled_faults(now)
                     core.step(now)
                     self._send(core, now)
                     wake_s = min(core.next_stream_s(), self._next_release(), now + MAX_SLEEP_S)
-                selector.select(max(0.0, wake_s - time.monotonic()))
+                events = selector.select(max(0.0, wake_s - time.monotonic()))
+                readable = [key.data for key, _mask in events]
         finally:
             selector.close()
 
-    def _receive(self, now: float) -> list[tuple[_Link, bytes]]:
-        """Read every waiting datagram; those an unimpaired link passes at once are
-        returned (the rest go through the link's impairment queue)."""
+    def _receive(self, now: float, links: list[_Link]) -> list[tuple[_Link, bytes]]:
+        """Read every datagram waiting on ``links`` (those the selector found readable:
+        most wake-ups are for the streams, with nothing to read); those an unimpaired link
+        passes at once are returned (the rest go through the link's impairment queue)."""
         direct: list[tuple[_Link, bytes]] = []
-        for link in self._links:
+        for link in links:
             while True:
                 try:
                     data, _addr = link.sock.recvfrom(65536)

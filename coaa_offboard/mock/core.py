@@ -47,6 +47,9 @@ SEVERITY_CRITICAL = 2
 SEVERITY_WARNING = 4
 SEVERITY_INFO = 6
 
+# Longest period of the ticks that the streams leave on (``AutopilotCore.stream_tick_s``).
+STREAM_TICK_MAX_S = 0.02
+
 # SYS_STATUS sensor bits as PX4 SITL (SIH) sends them.
 SENSORS_PRESENT_READY = 0x300402F
 SENSORS_ENABLED_READY = 0x301402F
@@ -394,10 +397,30 @@ class AutopilotCore:
         return 1.0 / interval if interval > 0.0 else 0.0
 
     def next_stream_s(self) -> float:
-        """When the next periodic message is due, on the caller's clock [s] (inf if none)."""
-        return min(
+        """When the next periodic message goes out, on the caller's clock [s] (inf if none).
+
+        PX4's MAVLink module sends a stream from its main loop once the stream's interval
+        has elapsed, so messages leave on the loop's ticks. The mock's ticks are
+        ``stream_tick_s()`` apart, counted from boot: the first tick at or after the
+        earliest due time. A message is never early; it is at most one tick late, and each
+        stream keeps its average rate (``_emit_streams`` schedules from the due time)."""
+        due = min(
             (s.next_s for s in self._streams.values() if s.interval_s > 0.0), default=math.inf
         )
+        if not math.isfinite(due):
+            return due
+        tick = self.stream_tick_s()
+        # 1 ns of slack, as in ``_emit_streams``: a tick that rounding puts just before the
+        # due time still sends.
+        return self._t0 + math.ceil((due - self._t0 - 1e-9) / tick) * tick
+
+    def stream_tick_s(self) -> float:
+        """The period of the ticks the streams leave on [s]: the fastest enabled stream's
+        interval, at most ``STREAM_TICK_MAX_S``. With the default rates every stream falls
+        on the 50 Hz ticks of GLOBAL_POSITION_INT, and the 30 Hz LOCAL_POSITION_NED goes
+        out on the first tick after it is due."""
+        intervals = [s.interval_s for s in self._streams.values() if s.interval_s > 0.0]
+        return min([STREAM_TICK_MAX_S, *intervals])
 
     def _limits(self) -> AutoLimits:
         p = self.params

@@ -287,6 +287,57 @@ def test_telemetry_streams_and_contents() -> None:
     assert battery.battery_remaining == 100 and battery.voltages[0] == 16200
 
 
+def wake_on_stream_ticks(core: AutopilotCore, duration_s: float) -> list[tuple[float, Any]]:
+    """Step the core only when ``next_stream_s`` says, as the mock's thread does with no
+    datagram coming; returns (time, message) of what it sent."""
+    sent: list[tuple[float, Any]] = []
+    end = core.t_s + duration_s
+    while (t := core.next_stream_s()) <= end:
+        assert t >= core.t_s - 1e-12  # never a wake-up in the past
+        core.step(t)
+        sent += [(t, out.msg) for out in core.pop_outgoing()]
+    return sent
+
+
+@pytest.mark.parametrize(("attitude_hz", "tick_s"), [(50.0, 0.02), (100.0, 0.01), (10.0, 0.02)])
+def test_streams_leave_on_ticks_and_keep_their_rates(attitude_hz: float, tick_s: float) -> None:
+    """Like PX4's MAVLink main loop, the streams go out on shared ticks (the fastest stream's
+    period, at most 20 ms, counted from boot): never before they are due, at most a tick
+    late, and each at its own average rate."""
+    config = MockConfig(
+        ready_after_s=1.0,
+        onboard=None,
+        gcs=None,
+        stream_rates_hz={**MockConfig().stream_rates_hz, "ATTITUDE": attitude_hz},
+    )
+    core = AutopilotCore(config, t0_s=100.0)
+    assert core.stream_tick_s() == pytest.approx(tick_s)
+    wake_on_stream_ticks(core, 1.5)
+    start = core.t_s
+    sent = wake_on_stream_ticks(core, 4.0)
+    wakes = sorted({t for t, _ in sent})
+    assert len(wakes) == pytest.approx(4.0 / tick_s, abs=1)
+    ticks = [(t - 100.0) / tick_s for t in wakes]
+    assert max(abs(k - round(k)) for k in ticks) < 1e-6
+    counts = {
+        name: sum(1 for _, m in sent if m.get_type() == name)
+        for name in ("GLOBAL_POSITION_INT", "LOCAL_POSITION_NED", "ATTITUDE", "SYS_STATUS")
+    }
+    assert counts == pytest.approx(
+        {
+            "GLOBAL_POSITION_INT": 200,
+            "LOCAL_POSITION_NED": 120,
+            "ATTITUDE": 4 * attitude_hz,
+            "SYS_STATUS": 20,
+        },
+        abs=1,
+    )
+    lpn = [t for t, m in sent if m.get_type() == "LOCAL_POSITION_NED"]
+    gaps = np.diff(lpn)
+    assert gaps.min() >= tick_s - 1e-9 and gaps.max() <= 1 / 30 + tick_s + 1e-9
+    assert lpn[0] >= start
+
+
 def test_attitude_follows_acceleration() -> None:
     h = make()
     airborne(h)

@@ -95,9 +95,10 @@ def test_streams_come_from_the_local_port_as_sysid_1() -> None:
 
 
 def test_thread_wakes_for_streams_not_at_the_physics_rate() -> None:
-    """The thread sleeps until the next stream message is due (or a datagram comes): the
-    streams keep their rates, the model keeps its 200 Hz sub-steps, and it wakes far less
-    often than 200 times a second; the true state is advanced to the time it is read."""
+    """The thread sleeps until the next stream tick with a message due (or a datagram
+    comes): the streams keep their rates, the model keeps its 200 Hz sub-steps, and it
+    wakes at the 50 Hz of the ticks, not 200 times a second; the true state is advanced to
+    the time it is read."""
     with mock_with_peers() as (px4, peer, _):
         assert peer.wait_for("LOCAL_POSITION_NED", 3.0) is not None
         w0, t0 = px4.wakeups, time.monotonic()
@@ -108,8 +109,8 @@ def test_thread_wakes_for_streams_not_at_the_physics_rate() -> None:
         }
         t_read = time.monotonic()
         state = px4.vehicle_state
-    # 50 Hz and 30 Hz streams: one wake-up each, where they coincide one for both.
-    assert per_s < 100.0, per_s
+    # Every stream on the 50 Hz ticks: 50 wake-ups a second, and a few for datagrams.
+    assert per_s < 60.0, per_s
     assert 0.9 * 100 <= counts["ATTITUDE"] <= 1.1 * 100, counts
     assert 0.9 * 60 <= counts["LOCAL_POSITION_NED"] <= 1.1 * 60, counts
     assert t_read <= state.t_s <= time.monotonic()
