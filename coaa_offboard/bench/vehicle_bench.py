@@ -252,13 +252,16 @@ def replay_chain(
 
 
 def replay_all(
-    recording: Recording | None = None, params: VehicleParams | None = None
+    recording: Recording | None = None,
+    params: VehicleParams | None = None,
+    physics_dt_s: float = 0.005,
 ) -> list[SegmentResult]:
-    """Replay every chain in :data:`CHAINS`."""
+    """Replay every chain in :data:`CHAINS` with the model's sub-step ``physics_dt_s``
+    (the simulator's 200 Hz by default; the mock autopilot steps at 100 Hz)."""
     rec = recording if recording is not None else load_recording()
     out: list[SegmentResult] = []
     for chain in CHAINS:
-        out.extend(replay_chain(rec, chain, params))
+        out.extend(replay_chain(rec, chain, params, physics_dt_s))
     return out
 
 

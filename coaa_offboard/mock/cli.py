@@ -92,7 +92,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument(
         "--ready-after", type=float, default=4.0, metavar="S", help="boot to ready [s] (4)"
     )
-    parser.add_argument("--physics-rate", type=float, default=200.0, metavar="HZ", help="(200)")
+    parser.add_argument("--physics-rate", type=float, default=100.0, metavar="HZ", help="(100)")
     parser.add_argument(
         "--rate",
         type=_assignment,

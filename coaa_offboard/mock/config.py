@@ -76,7 +76,9 @@ class MockConfig:
     ready_after_s
         Boot to "ready for takeoff" (pre-arm checks pass) [s]; PX4 SITL: about 4 s.
     physics_rate_hz
-        Rate of the vehicle model and of the mode logic [Hz].
+        Rate of the vehicle model and of the mode logic [Hz]. 100 Hz: the model's time
+        constants are 0.1-0.2 s, and the replay of PX4 SITL's recorded flights meets every
+        bound at 100 Hz as at the simulator's 200 Hz (``test_vehicle_conformance.py``).
     stream_rates_hz
         Rate of each periodic message by MAVLink name [Hz]; 0 disables a stream.
     params
@@ -103,7 +105,7 @@ class MockConfig:
         default_factory=lambda: LinkConfig(remote_port=14550, local_port=18570)
     )
     ready_after_s: float = 4.0
-    physics_rate_hz: float = 200.0
+    physics_rate_hz: float = 100.0
     stream_rates_hz: Mapping[str, float] = field(default_factory=_default_rates)
     params: Mapping[str, float] = field(default_factory=dict)
     vehicle_params: VehicleParams | None = None

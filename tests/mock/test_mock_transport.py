@@ -96,8 +96,8 @@ def test_streams_come_from_the_local_port_as_sysid_1() -> None:
 
 def test_thread_wakes_for_streams_not_at_the_physics_rate() -> None:
     """The thread sleeps until the next stream tick with a message due (or a datagram
-    comes): the streams keep their rates, the model keeps its 200 Hz sub-steps, and it
-    wakes at the 50 Hz of the ticks, not 200 times a second; the true state is advanced to
+    comes): the streams keep their rates, the model keeps its 100 Hz sub-steps, and it
+    wakes at the 50 Hz of the ticks, not at the physics rate; the true state is advanced to
     the time it is read."""
     with mock_with_peers() as (px4, peer, _):
         assert peer.wait_for("LOCAL_POSITION_NED", 3.0) is not None

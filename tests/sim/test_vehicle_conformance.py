@@ -28,9 +28,10 @@ from coaa_offboard.bench.vehicle_bench import (
 from coaa_offboard.sim.vehicle import Setpoint, VehicleModel
 
 
-@pytest.fixture(scope="module")
-def results() -> dict[str, SegmentResult]:
-    return {r.name: r for r in replay_all(load_recording())}
+@pytest.fixture(scope="module", params=[0.005, 0.01], ids=["200Hz", "100Hz"])
+def results(request: pytest.FixtureRequest) -> dict[str, SegmentResult]:
+    """Every bound holds at the simulator's 200 Hz sub-step and the mock autopilot's 100 Hz."""
+    return {r.name: r for r in replay_all(load_recording(), physics_dt_s=request.param)}
 
 
 def test_every_chain_segment_was_replayed(results: dict[str, SegmentResult]) -> None:
