@@ -492,6 +492,20 @@ def canary_figures(
     }
 
 
+def ours_cpu_pct(per_vehicle: Sequence[Mapping[str, Any]]) -> float:
+    """CPU of every app and sim worker the bench started [% of a core], for "others" (the
+    machine minus ours). A vehicle whose app exited early has no vehicle figure, but its
+    sim worker ran on through the window: it is ours, not another job's."""
+    return float(
+        sum(
+            x
+            for p in per_vehicle
+            for x in (p["cpu_pct"]["app"], p["cpu_pct"]["sim"])
+            if x is not None
+        )
+    )
+
+
 def package_versions() -> dict[str, str | None]:
     """Python's and the installed versions of the packages the fleet's figures depend on
     (None if one is missing): a dependency's new release can move them, as the scan bench
@@ -1134,7 +1148,7 @@ def run_fleet(
     cpu_x = [
         p["cpu_exact_pct"]["vehicle"] for p in per if p["cpu_exact_pct"]["vehicle"] is not None
     ]
-    ours = sum(cpu_v)
+    ours = ours_cpu_pct(per)
     bench_cpu = (bench1.user + bench1.system - bench0.user - bench0.system) / span * 100.0
     machine = (busy1[0] - busy0[0]) / span * 100.0 if span > 0 else 0.0
     steal = (busy1[2] - busy0[2]) / span * 100.0 if span > 0 else 0.0

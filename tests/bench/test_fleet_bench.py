@@ -256,6 +256,14 @@ def test_machine_cpu_counts_steal_as_busy_and_reports_it() -> None:
     assert steal == pytest.approx(35 * tick)
 
 
+def test_ours_counts_the_sim_worker_of_a_vehicle_whose_app_exited_early() -> None:
+    per = [
+        {"cpu_pct": {"app": 8.5, "sim": 5.0, "vehicle": 13.5}},
+        {"cpu_pct": {"app": None, "sim": 5.5, "vehicle": None}},  # sensor_error before the window
+    ]
+    assert fleet_bench.ours_cpu_pct(per) == pytest.approx(19.0)
+
+
 def test_largest_n_stops_at_the_first_size_that_missed() -> None:
     runs = [{"vehicles": n, "ok": ok} for n, ok in ((10, True), (1, True), (4, True), (8, False))]
     assert fleet_bench.largest_n(runs, lambda r: r["ok"]) == 4
