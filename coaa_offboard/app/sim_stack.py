@@ -9,16 +9,13 @@ mission's world on the mission's sensor key. With ``zenoh_config`` (``coaa-fly -
 simulated vehicles can join one router (give the file client mode, or no fixed listen port:
 the app opens a second session from the same file). The app connects to both like it would to a
 real vehicle (MAVSDK over UDP, a second Zenoh session over TCP); nothing is shared in
-memory. A truth thread watches the mock's ground truth against the world for
-``collisions`` and ``min_clearance_m``.
+memory. A truth thread (:mod:`coaa_offboard.sim.clearance`) watches the mock's ground truth
+against the world for ``collisions`` and ``min_clearance_m``.
 """
 
 from __future__ import annotations
 
-import math
 import socket
-import threading
-from dataclasses import dataclass
 from pathlib import Path
 from types import TracebackType
 from typing import Any
@@ -26,6 +23,7 @@ from typing import Any
 from coaa_offboard.mission.schema import Mission
 from coaa_offboard.mock import LinkConfig, MockAutopilot, MockConfig
 from coaa_offboard.mock.geo import GeoPoint
+from coaa_offboard.sim.clearance import ClearanceTally, Truth, TruthWatcher
 from coaa_offboard.sim.rangefinder import RangefinderParams
 from coaa_offboard.sim.rangefinder_node import MockPoseSource, RangefinderNode
 from coaa_offboard.sim.vehicle import VehicleParams
@@ -55,51 +53,13 @@ def free_tcp_port() -> int:
         return int(s.getsockname()[1])
 
 
-@dataclass
-class Truth:
-    """Ground truth of the flown path against the world."""
-
-    collisions: int = 0
-    min_clearance_m: float = math.inf
-    samples: int = 0
-
-
-class _TruthWatcher:
-    def __init__(self, mock: MockAutopilot, world: World, offset: tuple[float, float]) -> None:
-        self._mock = mock
-        self._world = world
-        self._offset = offset
-        self._radius = 0.4
-        self.truth = Truth()
-        self._in_collision = False
-        self._stop = threading.Event()
-        self._thread = threading.Thread(target=self._run, name="sim-truth", daemon=True)
-
-    def start(self) -> None:
-        self._radius = (self._mock.config.vehicle_params or VehicleParams()).radius_m
-        self._thread.start()
-
-    def stop(self) -> None:
-        self._stop.set()
-        self._thread.join(timeout=2.0)
-
-    def _run(self) -> None:
-        while not self._stop.wait(0.02):
-            try:
-                p = self._mock.position_ned_m
-                airborne = self._mock.altitude_m > 0.3
-            except RuntimeError:
-                return
-            if not airborne:
-                continue
-            c = float(self._world.clearance_m(p[0] + self._offset[0], p[1] + self._offset[1]))
-            t = self.truth
-            t.samples += 1
-            t.min_clearance_m = min(t.min_clearance_m, c)
-            colliding = c < self._radius
-            if colliding and not self._in_collision:
-                t.collisions += 1
-            self._in_collision = colliding
+def mock_truth_watcher(
+    mock: MockAutopilot, world: World, offset_ne_m: tuple[float, float]
+) -> TruthWatcher:
+    """A started :class:`TruthWatcher` of ``mock``'s truth against ``world`` (the mock's
+    vehicle radius)."""
+    radius_m = (mock.config.vehicle_params or VehicleParams()).radius_m
+    return TruthWatcher(mock, ClearanceTally(world, offset_ne_m, radius_m)).start()
 
 
 class SimStack:
@@ -166,7 +126,7 @@ class SimStack:
         self.node: RangefinderNode | None = None
         self._session: Any = None
         self._publisher: Any = None
-        self._truth: _TruthWatcher | None = None
+        self._truth: TruthWatcher | None = None
 
     @property
     def connect_url(self) -> str:
@@ -198,8 +158,7 @@ class SimStack:
                 self.world, MockPoseSource(self.mock), self._publisher, self.sensor,
                 seed=self._seed,
             ).start()  # fmt: skip
-            self._truth = _TruthWatcher(self.mock, self.world, self.node.offset_ne_m)
-            self._truth.start()
+            self._truth = mock_truth_watcher(self.mock, self.world, self.node.offset_ne_m)
         except BaseException:
             self.stop()
             raise

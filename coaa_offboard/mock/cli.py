@@ -9,8 +9,7 @@ then fly it with MAVSDK on ``udpin://127.0.0.1:14540``.
 With ``--world MISSION_OR_SPEC`` the mock also runs the simulated rangefinder
 (:mod:`coaa_offboard.sim.rangefinder_node`) on the vehicle's true pose, publishing scans of
 that world on Zenoh (loopback by default), and watches the true path against the world
-(:class:`coaa_offboard.app.sim_stack` truth: collisions, minimum clearance), reported on
-exit::
+(:mod:`coaa_offboard.sim.clearance`: collisions, minimum clearance), reported on exit::
 
     coaa-mock-px4 --world missions/estate_inventory.yaml      # then, in another shell:
     coaa-fly missions/estate_inventory.yaml
@@ -202,9 +201,10 @@ def _fly_in_world(
     px4: MockAutopilot, source: WorldSource, args: argparse.Namespace, done: threading.Event
 ) -> int:
     """Rangefinder + truth watcher beside the running mock until ``done``."""
-    from coaa_offboard.app.sim_stack import _TruthWatcher
     from coaa_offboard.errors import ConfigError
+    from coaa_offboard.sim.clearance import ClearanceTally, TruthWatcher
     from coaa_offboard.sim.rangefinder_node import MockPoseSource, publishing_node
+    from coaa_offboard.sim.vehicle import VehicleParams
     from coaa_offboard.zenoh_io.config import ZenohSettings, open_session
 
     world = source.world
@@ -226,8 +226,8 @@ def _fly_in_world(
         else ", ".join(args.zenoh_listen) or f"loopback, rendezvous {settings.rendezvous}"
     )
     with session, node_cm as (node, pub):
-        watcher = _TruthWatcher(px4, world, node.offset_ne_m)
-        watcher.start()
+        radius_m = (px4.config.vehicle_params or VehicleParams()).radius_m
+        watcher = TruthWatcher(px4, ClearanceTally(world, node.offset_ne_m, radius_m)).start()
         print(
             f"world {world.name} ({source.label}): scans on {pub.key_expr} at "
             f"{params.rate_hz:g} Hz, range {params.range_max_m:g} m, Zenoh {where}",
