@@ -54,6 +54,7 @@ DEFAULT_PARAMS: tuple[ParamDef, ...] = (
     _f("COM_RC_LOSS_T", 0.5),
     _i("MAV_COMP_ID", 1),
     _i("MAV_SYS_ID", 1),
+    _i("GF_ACTION", 2),
     _f("MIS_TAKEOFF_ALT", 2.5),
     _f("MPC_ACC_HOR", 3.0),
     _f("MPC_JERK_AUTO", 4.0),
