@@ -6,6 +6,7 @@ import math
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 
+from coaa_offboard.mock.estimator import EstimatorErrorModel
 from coaa_offboard.mock.faults import Fault
 from coaa_offboard.mock.geo import GeoPoint
 from coaa_offboard.sim.vehicle import VehicleParams
@@ -30,6 +31,10 @@ DEFAULT_STREAM_RATES_HZ: Mapping[str, float] = {
     "HOME_POSITION": 0.5,
     "PING": 1.0,
 }
+
+
+# The estimate error of PX4 SITL's EKF2 on SIH, as fitted (``coaa-fly --sim`` uses it).
+PX4_SIH_ESTIMATOR_ERROR = EstimatorErrorModel()
 
 
 @dataclass(frozen=True)
@@ -92,7 +97,12 @@ class MockConfig:
     faults
         Faults to inject, each at its time after start.
     seed
-        Seed of all random draws (packet loss).
+        Seed of all random draws (packet loss, estimate error).
+    estimator_error
+        Error of the position estimate the MAVLink messages carry and PX4's controller
+        acts on (:class:`~coaa_offboard.mock.estimator.EstimatorErrorModel`, fitted to PX4
+        SITL); None: the estimate is the truth. ``coaa-fly --sim`` turns it on
+        (:data:`PX4_SIH_ESTIMATOR_ERROR`); tests that need the exact estimate leave it off.
     """
 
     home: GeoPoint = DEFAULT_HOME
@@ -113,6 +123,7 @@ class MockConfig:
     initial_yaw_deg: float = 0.0
     faults: tuple[Fault, ...] = ()
     seed: int = 0
+    estimator_error: EstimatorErrorModel | None = None
 
     def __post_init__(self) -> None:
         if not 1 <= self.sysid <= 255:

@@ -11,12 +11,13 @@ The vehicle dynamics are the shared model in ``coaa_offboard.sim.vehicle``.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Any
 
 from pymavlink.dialects.v20 import common as mavlink
 
 from coaa_offboard.mock.config import MockConfig
+from coaa_offboard.mock.estimator import EstimatorError
 from coaa_offboard.mock.geo import GeoPoint, ned_to_geodetic
 from coaa_offboard.mock.modes import (
     AutoLimits,
@@ -28,8 +29,10 @@ from coaa_offboard.mock.modes import (
     RtlTask,
     TakeoffTask,
     base_mode,
+    stored_as_user_intention,
 )
 from coaa_offboard.mock.params import ParamTable, decode_value
+from coaa_offboard.mock.trajectory import AutoTrajectory, TrajectoryLimits
 from coaa_offboard.mock.truth import MockVehicle
 from coaa_offboard.sim.vehicle import GRAVITY_M_S2, Setpoint, VehicleParams, VehicleState
 
@@ -79,8 +82,16 @@ ARM_FORCE_MAGIC = 21196
 CAPABILITIES = 59647 & ~0x20
 CUSTOM_VERSION = (0, 0, 0, 111, 59, 62, 231, 2)
 
+# The vehicle model's climb gate from the ground under TakeoffTask [s]: the climb-rate
+# limit opens TAKEOFF_SPOOL_S after the trajectory first asks to climb, over TAKEOFF_RAMP_S.
+TAKEOFF_SPOOL_S = 2.0
+TAKEOFF_RAMP_S = 2.0
+
 # Land detector and failsafe timing.
-LAND_DETECT_S = 0.5  # on the ground this long after flying -> "Landing detected"
+# On the ground this long after flying -> "Landing detected". PX4 SITL (SIH): 1.7-2.7 s
+# from touchdown by the ground truth to the text (tests/data/px4_traces/), its land
+# detector's hysteresis on an estimate that still reads 0.1-0.4 m above the ground.
+LAND_DETECT_S = 2.2
 TAKEOFF_DETECT_ALT_M = 0.05
 OFFBOARD_LOSS_DETECT_S = 0.04  # PX4: failsafe 1.04 s after the last setpoint (T = 1.0 s)
 
@@ -155,7 +166,11 @@ def _vehicle_params_from(params: ParamTable) -> VehicleParams:
         drag_per_s=params["SIH_KDV"],
         takeoff_speed_m_s=params["MPC_TKO_SPEED"],
         land_speed_m_s=params["MPC_LAND_SPEED"],
-        takeoff_ramp_s=params["MPC_TKO_RAMP_T"],
+        # The take-off's shape comes from TakeoffTask's trajectory (MPC_TKO_RAMP_T); the
+        # model adds the thrust build-up on the ground, fitted to the recorded take-offs
+        # to 2.5 and 5 m (tests/mock/test_mock_modes_px4.py).
+        takeoff_spool_s=TAKEOFF_SPOOL_S,
+        takeoff_ramp_s=TAKEOFF_RAMP_S,
         hold_acc_m_s2=params["MPC_ACC_HOR"],
         hold_jerk_m_s3=params["MPC_JERK_AUTO"],
         yaw_rate_max_deg_s=params["MPC_YAWRAUTO_MAX"],
@@ -201,11 +216,22 @@ class AutopilotCore:
         self._text_id = 0
         self._ping_seq = 0
 
+        # Estimate error (None: the estimate is the truth).
+        self._est_error = (
+            EstimatorError(config.estimator_error, config.seed)
+            if config.estimator_error is not None
+            else None
+        )
+
         self.mode = Px4Mode.HOLD
+        # Commander's user intention: the mode a disarm returns to (PX4 starts in HOLD).
+        self.mode_after_disarm = Px4Mode.HOLD
         self.armed = False
         self.failsafe_active = False
         self.in_air = not self._state.on_ground
-        self._task: HoldTask | TakeoffTask | LandTask | RtlTask = HoldTask(self._state)
+        self._task: HoldTask | TakeoffTask | LandTask | RtlTask = HoldTask(
+            self._state, self._limits()
+        )
         self._offboard: _OffboardSetpoint | None = None
         self._arm_t: float | None = None
         self._took_off_since_arm = False
@@ -262,6 +288,30 @@ class AutopilotCore:
         that ``state.armed`` changes with the next sub-step, as it always did."""
         if self._snapshot is None:
             self._snapshot = self._model.state
+
+    @property
+    def estimate_error_ned_m(self) -> tuple[float, float, float]:
+        """Estimate minus truth of the position, without the white noise [m]."""
+        if self._est_error is None:
+            return (0.0, 0.0, 0.0)
+        b = self._est_error.bias_m
+        return (b[0], b[1], b[2])
+
+    def _estimated_state(self) -> VehicleState:
+        """The truth as PX4 sees it: position and velocity plus the estimate's bias."""
+        s = self._state
+        if self._est_error is None:
+            return s
+        b, bv = self._est_error.bias_m, self._est_error.bias_m_s
+        return VehicleState(
+            t_s=s.t_s,
+            position_ned_m=s.position_ned_m + b,
+            velocity_ned_m_s=s.velocity_ned_m_s + bv,
+            acceleration_ned_m_s2=s.acceleration_ned_m_s2,
+            yaw_rad=s.yaw_rad,
+            on_ground=s.on_ground,
+            armed=s.armed,
+        )
 
     @property
     def ready(self) -> bool:
@@ -333,7 +383,7 @@ class AutopilotCore:
             raise ValueError(f"pilot override switches to POSCTL or HOLD, not {mode.name}")
         self.statustext(SEVERITY_INFO, "Pilot took over using sticks")
         self.failsafe_active = False
-        self._enter_mode(mode)
+        self._enter_mode(mode, user=True)
 
     def set_position_lost(self, lost: bool) -> None:
         """Lose (or regain) the position estimate."""
@@ -383,6 +433,9 @@ class AutopilotCore:
             dt = min(self._dt, now_s - self._t)
             self._update_logic()
             sp = self._current_setpoint()
+            if self._est_error is not None:
+                sp = self._to_truth_frame(sp)
+                self._est_error.step(dt)
             self._model.advance(sp, dt)
             self._snapshot = None
             self._t += dt
@@ -427,21 +480,55 @@ class AutopilotCore:
         return AutoLimits(
             takeoff_alt_m=p["MIS_TAKEOFF_ALT"],
             takeoff_speed_m_s=p["MPC_TKO_SPEED"],
+            takeoff_ramp_s=p["MPC_TKO_RAMP_T"],
+            spoolup_s=p["COM_SPOOLUP_TIME"],
             land_speed_m_s=p["MPC_LAND_SPEED"],
             descent_max_m_s=p["MPC_Z_VEL_MAX_DN"],
             land_alt1_m=p["MPC_LAND_ALT1"],
             land_alt2_m=p["MPC_LAND_ALT2"],
             return_alt_m=p["RTL_RETURN_ALT"],
+            descend_alt_m=p["RTL_DESCEND_ALT"],
+            cone_angle_deg=p["RTL_CONE_ANG"],
+            rtl_min_dist_m=p["RTL_MIN_DIST"],
             cruise_m_s=p["MPC_XY_CRUISE"],
             acceptance_radius_m=p["NAV_ACC_RAD"],
+            alt_acceptance_m=p["NAV_MC_ALT_RAD"],
+            trajectory=TrajectoryLimits(
+                jerk_m_s3=p["MPC_JERK_AUTO"],
+                accel_xy_m_s2=p["MPC_ACC_HOR"],
+                speed_xy_m_s=p["MPC_XY_VEL_MAX"],
+                cruise_m_s=p["MPC_XY_CRUISE"],
+                accel_up_m_s2=p["MPC_ACC_UP_MAX"],
+                accel_down_m_s2=p["MPC_ACC_DOWN_MAX"],
+                speed_up_m_s=p["MPC_Z_V_AUTO_UP"],
+                speed_down_m_s=p["MPC_Z_V_AUTO_DN"],
+                xy_error_max_m=p["MPC_XY_ERR_MAX"],
+            ),
         )
 
     def _current_setpoint(self) -> Setpoint:
+        """What the position controller flies now, in the estimate's frame."""
         if self.mode is Px4Mode.OFFBOARD:
             if self._offboard is None:
                 return Setpoint.hold()
             return self._offboard.setpoint
-        return self._task.setpoint(self._state, self._limits())
+        return self._task.setpoint(self._estimated_state(), self._limits())
+
+    def _to_truth_frame(self, sp: Setpoint) -> Setpoint:
+        """The setpoint shifted by the estimate's error: PX4 controls its estimate, so the
+        true vehicle follows the setpoint minus the error."""
+        assert self._est_error is not None
+        b, bv = self._est_error.bias_m, self._est_error.bias_m_s
+        pos, vel = sp.position_ned_m, sp.velocity_ned_m_s
+        if pos is None and vel is None:
+            return sp
+        return replace(
+            sp,
+            position_ned_m=None if pos is None else (pos[0] - b[0], pos[1] - b[1], pos[2] - b[2]),
+            velocity_ned_m_s=(
+                None if vel is None else (vel[0] - bv[0], vel[1] - bv[1], vel[2] - bv[2])
+            ),
+        )
 
     def _update_logic(self) -> None:
         now = self._t
@@ -464,7 +551,11 @@ class AutopilotCore:
             and self.mode is Px4Mode.TAKEOFF
             and self._task.done(self._state, self._limits())
         ):
-            self._enter_mode(Px4Mode.HOLD, hold_ned_m=self._task.target_ned_m)
+            self._enter_mode(
+                Px4Mode.HOLD,
+                hold_ned_m=self._task.target_ned_m,
+                trajectory=self._task.trajectory,
+            )
         # Auto-disarm.
         if (
             not self._took_off_since_arm
@@ -533,16 +624,28 @@ class AutopilotCore:
     # -- mode and arming transitions ------------------------------------------------
 
     def _enter_mode(
-        self, mode: Px4Mode, hold_ned_m: tuple[float, float, float] | None = None
+        self,
+        mode: Px4Mode,
+        hold_ned_m: tuple[float, float, float] | None = None,
+        trajectory: AutoTrajectory | None = None,
+        user: bool = False,
+        takeoff_alt_m: float | None = None,
     ) -> None:
+        """Switch the flight task; ``user``: a mode the user asked for (the commander's
+        user intention, kept for after disarming unless :func:`stored_as_user_intention`
+        says no); failsafes pass False."""
         self.mode = mode
-        s = self._state
+        if user and stored_as_user_intention(mode):
+            self.mode_after_disarm = mode
+        s = self._estimated_state()
+        limits = self._limits()
+        accel = (self._acc_f[0], self._acc_f[1], self._acc_f[2])
         if mode is Px4Mode.TAKEOFF:
-            self._task = TakeoffTask(s, self._limits())
+            self._task = TakeoffTask(s, limits, self._home_ned[2], takeoff_alt_m)
         elif mode is Px4Mode.LAND:
-            self._task = LandTask(s)
+            self._task = LandTask(s, limits, accel)
         elif mode is Px4Mode.RTL:
-            self._task = RtlTask(s, self._limits(), self._home_ned)
+            self._task = RtlTask(s, limits, self._home_ned)
             return_alt_amsl = self.config.home.alt_m - self._task.return_down_m
             above = return_alt_amsl - self._home_alt_m()
             self.statustext(
@@ -551,7 +654,7 @@ class AutopilotCore:
                 f"({round(above)} m above destination)",
             )
         else:
-            self._task = HoldTask(s, hold_ned_m)
+            self._task = HoldTask(s, limits, accel, hold_ned_m, trajectory)
 
     def _home_alt_m(self) -> float:
         return self.home.alt_m if self.home is not None else self.config.home.alt_m
@@ -592,11 +695,13 @@ class AutopilotCore:
         self.failsafe_active = False
         self._logging = False  # PX4 stops logging at disarm (SYS_STATUS bit 0x1000000)
         self.statustext(SEVERITY_INFO, reason)
-        if self.mode in (Px4Mode.LAND, Px4Mode.RTL, Px4Mode.TAKEOFF):
-            self._enter_mode(Px4Mode.HOLD)
+        # PX4's commander returns to the user intention (UserModeIntention::onDisarm): after
+        # OFFBOARD then LAND, that is OFFBOARD, where arming fails without a setpoint stream.
+        if self.mode is not self.mode_after_disarm:
+            self._enter_mode(self.mode_after_disarm)
 
     def _set_home(self) -> None:
-        p = self._state.position_ned_m
+        p = self._estimated_state().position_ned_m
         self._home_ned = (float(p[0]), float(p[1]), float(p[2]))
         self.home = ned_to_geodetic(self.config.home, *self._home_ned)
         self._send(self._home_position())
@@ -674,28 +779,30 @@ class AutopilotCore:
             if self.position_lost:
                 self._ack(command, RESULT_TEMPORARILY_REJECTED, msg, link)
                 return
+            # PX4 flies param7 (AMSL) for this take-off only (the navigator's reposition
+            # triplet); MIS_TAKEOFF_ALT stays as it was (recorded: rtl.jsonl).
+            takeoff_alt_m: float | None = None
             if math.isfinite(p[6]):
-                alt_m = p[6] - self._home_alt_m()
-                self.params.set("MIS_TAKEOFF_ALT", alt_m)
-                text = f"Takeoff to {alt_m:.1f} m above home"
+                takeoff_alt_m = p[6] - self._home_alt_m()
+                text = f"Takeoff to {takeoff_alt_m:.1f} m above home"
             else:
                 text = f"Using default takeoff altitude: {self.params['MIS_TAKEOFF_ALT']:.1f} m"
             self._ack(command, RESULT_ACCEPTED, msg, link)
             self.statustext(SEVERITY_INFO, text)
             self.failsafe_active = False
-            self._enter_mode(Px4Mode.TAKEOFF)
+            self._enter_mode(Px4Mode.TAKEOFF, user=True, takeoff_alt_m=takeoff_alt_m)
         elif command == CMD_NAV_LAND:
             self._ack(command, RESULT_ACCEPTED, msg, link)
             self.statustext(SEVERITY_INFO, "Landing at current position")
             self.failsafe_active = False
-            self._enter_mode(Px4Mode.LAND)
+            self._enter_mode(Px4Mode.LAND, user=True)
         elif command == CMD_NAV_RETURN_TO_LAUNCH:
             if self.position_lost:
                 self._ack(command, RESULT_TEMPORARILY_REJECTED, msg, link)
                 return
             self._ack(command, RESULT_ACCEPTED, msg, link)
             self.failsafe_active = False
-            self._enter_mode(Px4Mode.RTL)
+            self._enter_mode(Px4Mode.RTL, user=True)
         elif command == CMD_DO_SET_MODE:
             # Current PX4: the MAVLink module acknowledges at once, the commander answers
             # after it tried the transition.
@@ -732,6 +839,7 @@ class AutopilotCore:
                 return RESULT_TEMPORARILY_REJECTED
             self.failsafe_active = False
             self.mode = Px4Mode.OFFBOARD
+            self.mode_after_disarm = Px4Mode.OFFBOARD
             return RESULT_ACCEPTED
         if self.position_lost and mode is not Px4Mode.LAND:
             name = mode.name.capitalize()
@@ -739,7 +847,7 @@ class AutopilotCore:
             return RESULT_TEMPORARILY_REJECTED
         self.failsafe_active = False
         if mode is not self.mode or mode is not Px4Mode.HOLD:
-            self._enter_mode(mode)
+            self._enter_mode(mode, user=True)
         return RESULT_ACCEPTED
 
     def _set_interval(self, p: list[float]) -> int:
@@ -877,11 +985,24 @@ class AutopilotCore:
     def _msg_extended_sys_state(self) -> Any:
         return mavlink.MAVLink_extended_sys_state_message(0, int(self.landed_state))
 
+    def _estimate_pv(self) -> tuple[list[float], list[float]]:
+        """Position [m] and velocity [m/s] as the estimator reports them (NED)."""
+        m = self._model
+        p, v = m.position_ned_m, m.velocity_ned_m_s
+        err = self._est_error
+        if err is None:
+            return p, v
+        b, bv, n = err.bias_m, err.bias_m_s, err.noise_m()
+        return (
+            [p[0] + b[0] + n[0], p[1] + b[1] + n[1], p[2] + b[2] + n[2]],
+            [v[0] + bv[0], v[1] + bv[1], v[2] + bv[2]],
+        )
+
     def _msg_global_position_int(self) -> Any:
         if self.position_lost or not self._ready:
             return None
         m = self._model
-        p, v = m.position_ned_m, m.velocity_ned_m_s
+        p, v = self._estimate_pv()
         geo = ned_to_geodetic(self.config.home, p[0], p[1], p[2])
         hdg = round(math.degrees(m.yaw_rad) % 360.0 * 100.0) % 36000
         return mavlink.MAVLink_global_position_int_message(
@@ -899,8 +1020,7 @@ class AutopilotCore:
     def _msg_local_position_ned(self) -> Any:
         if self.position_lost or not self._ready:
             return None
-        m = self._model
-        p, v = m.position_ned_m, m.velocity_ned_m_s
+        p, v = self._estimate_pv()
         return mavlink.MAVLink_local_position_ned_message(
             self._time_boot_ms(), p[0], p[1], p[2], v[0], v[1], v[2]
         )

@@ -200,6 +200,9 @@ class Setpoint:
         Override the vertical rate limits [m/s] (e.g. take-off and landing speeds).
     max_horizontal_m_s
         Override the horizontal velocity setpoint limit [m/s] (e.g. RTL cruise speed).
+    acceleration_ned_m_s2
+        Acceleration feed-forward, NED [m/s^2], added to the velocity loop's output (PX4's
+        trajectory setpoint of its automatic modes); NaN components or None: none.
     """
 
     position_ned_m: Vec3 | None = None
@@ -209,11 +212,17 @@ class Setpoint:
     max_climb_m_s: float | None = None
     max_descent_m_s: float | None = None
     max_horizontal_m_s: float | None = None
+    acceleration_ned_m_s2: Vec3 | None = None
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "position_ned_m", _vec3(self.position_ned_m, "position_ned_m"))
         object.__setattr__(
             self, "velocity_ned_m_s", _vec3(self.velocity_ned_m_s, "velocity_ned_m_s")
+        )
+        object.__setattr__(
+            self,
+            "acceleration_ned_m_s2",
+            _vec3(self.acceleration_ned_m_s2, "acceleration_ned_m_s2"),
         )
         for name in ("max_climb_m_s", "max_descent_m_s", "max_horizontal_m_s"):
             value = getattr(self, name)
@@ -463,6 +472,10 @@ class VehicleModel:
                     vsp[i] = ff + gains[i] * (pos[i] - self._p[i])
                 else:
                     vsp[i] = ff
+            if sp.acceleration_ned_m_s2 is not None:
+                for i, acc_ff in enumerate(sp.acceleration_ned_m_s2):
+                    if math.isfinite(acc_ff):
+                        ff_acc[i] = acc_ff
         vxy_max = pr.xy_vel_max_m_s
         if sp.max_horizontal_m_s is not None and not self._brake_active:
             vxy_max = min(vxy_max, sp.max_horizontal_m_s)
@@ -507,7 +520,9 @@ class VehicleModel:
         acc[1] = (
             pr.xy_vel_p_acc * err[1] + self._int[1] - pr.xy_vel_d_acc * self._acc_lpf[1] + ff_acc[1]
         )
-        acc[2] = pr.z_vel_p_acc * err[2] + self._int[2] - pr.z_vel_d_acc * self._acc_lpf[2]
+        acc[2] = (
+            pr.z_vel_p_acc * err[2] + self._int[2] - pr.z_vel_d_acc * self._acc_lpf[2] + ff_acc[2]
+        )
         acc_z = min(max(acc[2], -pr.z_acc_max_m_s2), pr.z_acc_max_m_s2)
         a_max = pr.xy_acc_max_m_s2
         norm = math.hypot(acc[0], acc[1])

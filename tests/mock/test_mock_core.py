@@ -179,7 +179,9 @@ def test_offboard_loss_failsafe_returns_home_and_lands() -> None:
     assert np.hypot(*h.core.state.position_ned_m[:2]) < 2.5
     assert h.run_until_true(lambda c: not c.armed, 60.0)
     assert np.hypot(*h.core.state.position_ned_m[:2]) < 2.5
-    assert mode(h) is Px4Mode.HOLD and h.core.system_status == 3
+    # The failsafe never changed the commander's user intention (OFFBOARD): PX4 returns
+    # to it at disarm, where the pre-arm check fails without setpoints (MAV_STATE 0).
+    assert mode(h) is Px4Mode.OFFBOARD and h.core.system_status == 0
 
 
 def test_offboard_stop_after_failsafe_switches_rtl_to_hold() -> None:
