@@ -36,7 +36,7 @@ STATUS_TOPIC = "vehicle_status"
 ARMED = 2
 NAV_OFFBOARD, NAV_TAKEOFF, NAV_LAND, NAV_HOLD = 14, 17, 18, 4
 REST_SPEED_M_S = 0.2
-"""Horizontal speed [m/s] below which the vehicle counts as at rest (held for 1 s)."""
+"""Horizontal speed [m/s] below which the vehicle counts as at rest."""
 
 Array = NDArray[np.float64]
 
@@ -270,7 +270,8 @@ def stop_report(track: Track, t_signal_s: float, window_s: float = 25.0) -> dict
     """How the vehicle stopped after a signal at PX4 time ``t_signal_s`` [s], by the truth.
 
     ``speed_m_s`` at the signal; ``rest_after_s`` until the horizontal speed stayed below
-    0.2 m/s for 1 s; ``rest_distance_m`` from the signal point to the rest point;
+    0.2 m/s to the end of the window (at least 1 s); ``rest_distance_m`` from the signal
+    point to the rest point;
     ``overshoot_m`` the largest distance past the signal point along the direction of travel;
     ``reversal_m`` the largest distance flown back from the farthest point so far;
     ``height_loss_m`` the signal's altitude minus the lowest one after it (while armed).
@@ -292,14 +293,13 @@ def stop_report(track: Track, t_signal_s: float, window_s: float = 25.0) -> dict
     along = rel @ u
     reversal = float(np.max(np.maximum.accumulate(along) - along))
     speed = np.hypot(win.vel_ned_m_s[:, 0], win.vel_ned_m_s[:, 1])
+    # At rest from the last time it moved faster than REST_SPEED_M_S, if at least 1 s of
+    # the window follows (a pause before a swing back is not rest).
+    fast = np.flatnonzero(speed >= REST_SPEED_M_S)
+    k_rest = 0 if fast.size == 0 else int(fast[-1]) + 1
     rest_t: float | None = None
-    slow = speed < REST_SPEED_M_S
-    for k in np.flatnonzero(slow):
-        t_k = win.t_s[k]
-        later = (win.t_s >= t_k) & (win.t_s <= t_k + 1.0)
-        if win.t_s[-1] >= t_k + 1.0 and bool(np.all(slow[later])):
-            rest_t = float(t_k)
-            break
+    if k_rest < win.t_s.size and win.t_s[-1] - win.t_s[k_rest] >= 1.0:
+        rest_t = float(win.t_s[k_rest])
     out.update(
         speed_m_s=_r(speed0, 2),
         overshoot_m=_r(float(along.max()), 2),
