@@ -103,6 +103,13 @@ class Autopilot(Protocol):
 
     async def set_takeoff_altitude(self, altitude_m: float) -> None: ...
 
+    async def get_param(self, name: str) -> float | None:
+        """A PX4 parameter's value (int or float), None when it cannot be read."""
+
+    async def arming_problems(self) -> list[str]:
+        """PX4's own words for why it will not arm in the current mode (its health and
+        arming-check report; the latest STATUSTEXT where the report is unavailable)."""
+
     async def arm(self) -> None: ...
 
     async def takeoff(self) -> None: ...
@@ -204,6 +211,8 @@ class MavsdkAutopilot:
         self._action: Any = None
         self._telemetry_plugin: Any = None
         self._offboard: Any = None
+        self._param: Any = None
+        self._events: Any = None
         self._state = Telemetry()
         self._state_lock = threading.Lock()  # MAVSDK's callback thread and the loop update it
         self._texts: list[str] = []
@@ -215,7 +224,9 @@ class MavsdkAutopilot:
     async def connect(self, url: str, timeout_s: float) -> None:
         from mavsdk.asyncio import ComponentType, Configuration, Mavsdk
         from mavsdk.asyncio.plugins.action import ActionAsync
+        from mavsdk.asyncio.plugins.events import EventsAsync
         from mavsdk.asyncio.plugins.offboard import OffboardAsync
+        from mavsdk.asyncio.plugins.param import ParamAsync
         from mavsdk.asyncio.plugins.telemetry import TelemetryAsync
 
         _route_mavsdk_log()
@@ -233,6 +244,8 @@ class MavsdkAutopilot:
         self._action = ActionAsync(system)
         self._telemetry_plugin = TelemetryAsync(system)
         self._offboard = OffboardAsync(system)
+        self._param = ParamAsync(system)
+        self._events = EventsAsync(system)  # collects PX4's arming-check reports from now on
         if not hasattr(self._offboard, "_plugin") or not hasattr(self._telemetry_plugin, "_plugin"):
             raise FlightError("this mavsdk build lacks the native plugin the watchdog needs")
         await self._request_stream_rates()
@@ -337,8 +350,46 @@ class MavsdkAutopilot:
                     if not getattr(last, name):
                         missing.append(name.removeprefix("is_").removesuffix("_ok"))
             raise PreflightError(
-                f"vehicle not ready after {timeout_s:.0f} s: {', '.join(missing)}"
+                f"vehicle not ready after {timeout_s:.0f} s: {', '.join(missing)}; "
+                f"{await self._readiness_text()}"
             ) from None
+
+    async def _readiness_text(self) -> str:
+        """The mode and PX4's reasons, for a "not ready" error."""
+        mode = self._state.mode.value.upper()
+        problems = await self.arming_problems()
+        why = "; ".join(problems) if problems else "no reason reported"
+        return f"mode {mode}, PX4 says: {why}"
+
+    async def arming_problems(self) -> list[str]:
+        from mavsdk.asyncio.plugins.events import EventsError
+
+        problems: list[str] = []
+        if self._events is not None:
+            try:
+                async with asyncio.timeout(2.0):
+                    report = await self._events.get_health_and_arming_checks_report()
+                problems = [str(p.message) for p in report.current_mode_intention.problems]
+            except (EventsError, TimeoutError) as exc:
+                _log.debug("no health and arming-check report: %s", exc)
+        if not problems and self._texts:
+            problems = [self._texts[-1]]
+        return problems
+
+    async def get_param(self, name: str) -> float | None:
+        from mavsdk.asyncio.plugins.param import ParamError, ParamResult
+
+        try:
+            async with asyncio.timeout(3.0):
+                try:
+                    return float(await self._param.get_param_int(name))
+                except ParamError as exc:
+                    if exc.result is not ParamResult.WRONG_TYPE:
+                        raise
+                    return float(await self._param.get_param_float(name))
+        except (ParamError, TimeoutError) as exc:
+            _log.warning("cannot read parameter %s: %s", name, exc)
+            return None
 
     async def home_position(self, timeout_s: float) -> VehicleHome:
         """MAVSDK's stored home if it has one, else the next HOME_POSITION."""

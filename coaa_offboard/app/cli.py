@@ -70,6 +70,8 @@ class FlyOptions:
     sim_ready_after_s: float = 2.0
     ignore_home_mismatch: bool = False
     """Fly a geodetic mission even when its ``home`` is far from the vehicle's."""
+    allow_unsafe_failsafe: bool = False
+    """Fly even when PX4's failsafe parameters would fly on after the app stops."""
     overrides: dict[str, Any] = field(default_factory=dict)
     """ExecutorConfig fields to override (tests)."""
 
@@ -93,6 +95,7 @@ def executor_config(mission: Mission, opts: FlyOptions, connect_url: str) -> Exe
         "sensor_hold_s": mission.sensor.staleness_hold_s,
         "sensor_abort_s": mission.sensor.staleness_abort_s,
         "connect_url": connect_url,
+        "allow_unsafe_failsafe": opts.allow_unsafe_failsafe,
     }
     kwargs.update(opts.overrides)
     return ExecutorConfig(**kwargs)
@@ -318,6 +321,13 @@ def build_parser() -> argparse.ArgumentParser:
         help="fly a geodetic mission even when its home is farther than home_tolerance_m "
         "from the vehicle's home (the waypoints keep their lat/lon)",
     )
+    ap.add_argument(
+        "--allow-unsafe-failsafe",
+        action="store_true",
+        help="fly even when PX4's failsafe parameters would leave the vehicle flying on if "
+        "the app stopped commanding (offboard loss falling through to Return; checked at "
+        "PREFLIGHT, docs/hardware.md)",
+    )
     return ap
 
 
@@ -382,6 +392,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         rate_hz=args.rate_hz,
         progress=not args.no_progress,
         ignore_home_mismatch=args.ignore_home_mismatch,
+        allow_unsafe_failsafe=args.allow_unsafe_failsafe,
     )
     log_dir = opts.log_dir or Path("flights") / f"{mission.name}-{time.strftime('%Y%m%d-%H%M%S')}"
     opts = FlyOptions(**{**opts.__dict__, "log_dir": log_dir})

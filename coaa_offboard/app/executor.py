@@ -58,7 +58,7 @@ from coaa_offboard.core.planner import (
 )
 from coaa_offboard.core.posehistory import PoseHistory
 from coaa_offboard.core.scan import Scan
-from coaa_offboard.core.setpoints import AnchorShaper
+from coaa_offboard.core.setpoints import AnchorShaper, BrakeShaper
 from coaa_offboard.errors import (
     ArmingDenied,
     ConnectionTimeout,
@@ -349,6 +349,22 @@ class ExecutorConfig:
         the first replan in flight does not stall (:mod:`.warmup`).
     warmup_timeout_s
         PREFLIGHT fails when the warm-up takes longer than this [s].
+    allow_unsafe_failsafe
+        Fly even when PX4's failsafe parameters would leave the vehicle flying on after
+        the app stops commanding (:mod:`coaa_offboard.px4_safety`; refused by default).
+    takeoff_tolerance_m
+        TAKEOFF ends when the vehicle is within this of the altitude [m] (PX4's TAKEOFF
+        stops short and climbs the rest in HOLD).
+    rest_speed_m_s
+        At rest: horizontal and vertical speed below this [m/s] ...
+    rest_radius_m
+        ... within this of the hold point [m] ...
+    rest_dwell_s
+        ... for this long [s]. A stop and the end of the mission brake to rest with
+        position setpoints before switching mode (HOLD started while PX4 still brakes
+        swings back; LAND started while moving drifts).
+    settle_timeout_s
+        Longest wait for rest before switching mode anyway [s].
     """
 
     altitude_m: float
@@ -375,6 +391,12 @@ class ExecutorConfig:
     link_timeout_s: float = 1.5
     warm_up_jit: bool = True
     warmup_timeout_s: float = 120.0
+    allow_unsafe_failsafe: bool = False
+    takeoff_tolerance_m: float = 0.3
+    rest_speed_m_s: float = 0.3
+    rest_radius_m: float = 0.5
+    rest_dwell_s: float = 0.5
+    settle_timeout_s: float = 15.0
     shaping: ShapingParams = field(default_factory=ShapingParams)
 
     def __post_init__(self) -> None:
@@ -594,8 +616,10 @@ class Executor:
         warm: asyncio.Future[float] | None = None
         if cfg.warm_up_jit:  # compiles on the planner thread while the vehicle gets ready
             warm = asyncio.get_running_loop().run_in_executor(self._planner_pool, self._warm_up)
+        await self._leave_offboard_if_disarmed()
         healthy_from = self.clock.now()
         await self.autopilot.wait_healthy(cfg.health_timeout_s)
+        await self._check_failsafe_params()
         if self.placement is not None:
             left_s = cfg.health_timeout_s - (self.clock.now() - healthy_from)
             await self._place_mission(self.placement, max(left_s, 1.0))
@@ -613,9 +637,7 @@ class Executor:
         self._start_s = self.clock.now()
         async with self._step_timeout(cfg.takeoff_timeout_s, "take-off"):
             await self.autopilot.takeoff()
-            await self._wait_until(
-                lambda t: -t.position_ned_m[2] >= 0.9 * cfg.altitude_m, "take-off altitude"
-            )
+            await self._wait_takeoff_altitude()
 
         self._enter(State.FIRST_SETPOINT)
         tel = self.autopilot.telemetry()
@@ -639,11 +661,15 @@ class Executor:
         self._enter(State.DONE)
 
     async def _end_action(self, action: Action) -> None:
+        """Brake to rest over the last waypoint with position setpoints, then HOLD (so that
+        PX4 keeps HOLD, not OFFBOARD, as the mode to return to after landing), then the
+        action."""
         cfg = self.config
+        await self._settle(self.autopilot.telemetry(), "done")
         if self.watchdog is not None:
             self.watchdog.disarm()
+        await self.autopilot.hold()
         if action == "hold":
-            await self.autopilot.hold()
             return
         if action == "land":
             await self.autopilot.land()
@@ -653,6 +679,75 @@ class Executor:
         async with self._step_timeout(cfg.land_timeout_s, "landing"):
             await self._wait_until(lambda t: t.landed and not t.armed, "landed and disarmed")
         self._end_s = self.clock.now()
+
+    # ------------------------------------------------------------------ PREFLIGHT
+    async def _leave_offboard_if_disarmed(self) -> None:
+        """PX4 that landed from OFFBOARD stays in OFFBOARD, disarmed, and will not arm there
+        without a setpoint stream ("No offboard signal"): switch it to HOLD first."""
+        deadline = self.clock.now() + 3.0
+        while self.autopilot.telemetry().mode is Mode.UNKNOWN and self.clock.now() < deadline:
+            await self.clock.sleep(0.05)  # the mode comes with the 1 Hz heartbeat
+        tel = self.autopilot.telemetry()
+        if tel.armed or tel.mode is not Mode.OFFBOARD:
+            return
+        self.recorder.event(self.clock.now(), "preflight_leave_offboard", mode=tel.mode.value)
+        try:
+            async with asyncio.timeout(5.0):
+                await self.autopilot.hold()
+                while self.autopilot.telemetry().mode is Mode.OFFBOARD:
+                    await self.clock.sleep(0.05)
+        except TimeoutError:
+            raise PreflightError(
+                "the vehicle is disarmed in OFFBOARD and did not switch to HOLD within 5 s; "
+                "PX4 refuses to arm in OFFBOARD without setpoints: switch it to HOLD"
+            ) from None
+
+    async def _check_failsafe_params(self) -> None:
+        """Read PX4's failsafe parameters, log them, and refuse those that would leave the
+        vehicle flying on after the app stops commanding (:mod:`coaa_offboard.px4_safety`)."""
+        from coaa_offboard.px4_safety import FAILSAFE_PARAMS, assess
+
+        values = {name: await self.autopilot.get_param(name) for name in FAILSAFE_PARAMS}
+        report = assess(values)
+        self.recorder.event(self.clock.now(), "px4_failsafe_params", **report.event_fields())
+        for note in report.notes:
+            _log.warning("PX4 failsafe: %s", note)
+        if report.ok:
+            return
+        if self.config.allow_unsafe_failsafe:
+            for problem in report.problems:
+                _log.warning("PX4 failsafe (allowed by --allow-unsafe-failsafe): %s", problem)
+            return
+        raise PreflightError(
+            "PX4's failsafe would fly on if the app stopped commanding: "
+            + "; ".join(report.problems)
+            + " (docs/hardware.md; or fly anyway with --allow-unsafe-failsafe)"
+        )
+
+    async def _wait_takeoff_altitude(self) -> None:
+        """TAKEOFF is done when PX4 has left TAKEOFF and the vehicle is within
+        ``takeoff_tolerance_m`` of the altitude and not climbing; PX4 ends TAKEOFF short
+        and climbs the rest in HOLD. A vehicle that stays short but steady for 3 s at 80 %
+        or more of the altitude goes on: the offboard setpoints climb the rest."""
+        cfg = self.config
+        steady_since: float | None = None
+        while True:
+            if self._stop_event.is_set():
+                raise Interrupted(f"{self._stop_reason} while waiting for take-off altitude")
+            tel = self.autopilot.telemetry()
+            now = self.clock.now()
+            alt = -tel.position_ned_m[2]
+            climbing = abs(tel.velocity_ned_m_s[2]) >= cfg.rest_speed_m_s
+            if tel.mode is not Mode.TAKEOFF and not climbing and alt >= 0.8 * cfg.altitude_m:
+                if alt >= cfg.altitude_m - cfg.takeoff_tolerance_m:
+                    return
+                steady_since = now if steady_since is None else steady_since
+                if now - steady_since >= 3.0:
+                    self.recorder.event(now, "takeoff_short", altitude_m=round(alt, 2))
+                    return
+            else:
+                steady_since = None
+            await self.clock.sleep(0.05)
 
     # ------------------------------------------------------------------ helpers
     def _step_timeout(self, seconds: float, what: str) -> _Timeout:
@@ -985,29 +1080,77 @@ class Executor:
         raise error
 
     async def _switch(self, action: Action) -> None:
+        """Leave OFFBOARD for HOLD, then LAND or RTL if asked: PX4 returns to the last mode
+        it was switched to (not LAND or RTL) after landing, and a PX4 left in OFFBOARD
+        will not arm again."""
         if self.watchdog is not None:
             self.watchdog.disarm()
         try:
             async with asyncio.timeout(3.0):
-                if action == "hold":
-                    await self.autopilot.hold()
-                elif action == "land":
+                await self.autopilot.hold()
+                if action == "land":
                     await self.autopilot.land()
-                else:
+                elif action == "rtl":
                     await self.autopilot.return_to_launch()
         except (TimeoutError, Exception) as exc:  # the error being raised matters more
             _log.warning("failsafe action %s failed: %s", action, exc)
 
+    async def _settle(self, tel: Telemetry, why: str) -> bool:
+        """Brake to rest with :class:`~coaa_offboard.core.setpoints.BrakeShaper` setpoints
+        (the rest point half a second of flight ahead) until the vehicle is at rest there
+        (``rest_*``), at most ``settle_timeout_s``; the watchdog stays armed and the link and
+        mode are checked every tick. The hold point becomes the rest point. True at rest."""
+        cfg = self.config
+        brake = BrakeShaper(
+            np.array(tel.position_ned_m[:2], dtype=np.float64),
+            np.array(tel.velocity_ned_m_s[:2], dtype=np.float64),
+        )
+        hn, he = (float(x) for x in brake.rest_ne_m)
+        self._hold_point = (hn, he)
+        self._hold_here(tel, why)
+        start = self.clock.now()
+        rest_since: float | None = None
+        while True:
+            _, ff_ne = brake.setpoint(
+                np.array(tel.position_ned_m[:2], dtype=np.float64),
+                np.array(tel.velocity_ned_m_s[:2], dtype=np.float64),
+            )
+            sp = OffboardSetpoint(
+                (hn, he, self._down_m), (float(ff_ne[0]), float(ff_ne[1]), 0.0), self._yaw_deg, True
+            )
+            await self._send(sp)
+            await self.clock.sleep(cfg.period_s)
+            tel = self.autopilot.telemetry()
+            now = self.clock.now()
+            self._check_link_and_mode(tel, now)
+            self.recorder.telemetry(now, tel)
+            vn, ve, vd = tel.velocity_ned_m_s
+            off_m = math.hypot(tel.position_ned_m[0] - hn, tel.position_ned_m[1] - he)
+            at_rest = (
+                math.hypot(vn, ve) < cfg.rest_speed_m_s
+                and abs(vd) < cfg.rest_speed_m_s
+                and off_m < cfg.rest_radius_m
+            )
+            rest_since = (now if rest_since is None else rest_since) if at_rest else None
+            if rest_since is not None and now - rest_since >= cfg.rest_dwell_s:
+                self.recorder.event(now, "at_rest", why=why, braked_s=round(now - start, 2))
+                self._send_now(hold_setpoint(hn, he, self._down_m, self._yaw_deg))
+                return True
+            if now - start >= cfg.settle_timeout_s:
+                self.recorder.event(
+                    now,
+                    "not_at_rest",
+                    why=why,
+                    speed_m_s=round(math.hypot(vn, ve), 2),
+                    off_m=round(off_m, 2),
+                )
+                return False
+
     async def _stop_flight(self, tel: Telemetry) -> None:
-        """SIGINT/SIGTERM: stop with a position hold, then HOLD (or land) within 1 s."""
+        """SIGINT/SIGTERM: brake to rest (:meth:`_settle`), then HOLD (or land)."""
         now = self.clock.now()
         self.recorder.event(now, "stop_requested", reason=self._stop_reason)
-        self._hold_point = None
-        sp = self._hold_here(tel, "stop")
-        deadline = now + 0.7  # brake on the position hold; HOLD itself brakes slowly
-        while self.clock.now() < deadline:
-            await self._send(sp)
-            await self.clock.sleep(self.config.period_s)
+        await self._settle(tel, "stop")
         self.recorder.event(self.clock.now(), "stop_switch", action=self.config.stop_action)
         await self._switch(self.config.stop_action)
         self.recorder.event(self.clock.now(), "stop_switched", action=self.config.stop_action)

@@ -16,6 +16,7 @@ from coaa_offboard.core.scan import Scan
 from coaa_offboard.core.setpoints import PX4_MPC_XY_P
 from coaa_offboard.errors import ArmingDenied, HomeUnavailable, OffboardRejected
 from coaa_offboard.mission.schema import PX4_SITL_HOME, VehicleHome
+from coaa_offboard.px4_safety import RECOMMENDED_PX4_PARAMS
 
 SITL_HOME = VehicleHome(*PX4_SITL_HOME)
 """PX4 SITL's default home, the fake's (at its local origin)."""
@@ -43,12 +44,20 @@ class FakeFaults:
     reject_offboard: bool = False
     link_lost_after_s: float | None = None
     pilot_takes_over_after_s: float | None = None
+    takeoff_short_m: float = 0.0
+    """TAKEOFF ends this far below the altitude (as PX4's does) and HOLD climbs the rest
+    at 0.5 m/s."""
+    disarmed_in_offboard: bool = False
+    """Start as PX4 does after landing from OFFBOARD: disarmed, in OFFBOARD, refusing to
+    arm there ("No offboard signal")."""
 
 
 class FakeAutopilot:
-    """A point mass following PX4's position loop ``v = v_ff + 0.95 (p_sp - p)``, clipped
-    at ``max_speed_m_s``, advanced lazily on every ``telemetry()`` call. ``home`` is what
-    it reports as its home (None: never any)."""
+    """A point mass following PX4's position loop ``v_sp = v_ff + 0.95 (p_sp - p)``, clipped
+    at ``max_speed_m_s``, through a first-order velocity lag of ``velocity_lag_s`` (PX4's
+    velocity loop), advanced lazily on every ``telemetry()`` call. ``home`` is what
+    it reports as its home (None: never any); ``params`` the PX4 parameters it reports (the
+    recommended failsafe set; missing names read as None)."""
 
     def __init__(
         self,
@@ -56,10 +65,12 @@ class FakeAutopilot:
         faults: FakeFaults | None = None,
         max_speed_m_s: float = 12.0,
         home: VehicleHome | None = SITL_HOME,
+        velocity_lag_s: float = 0.2,
     ) -> None:
         self.clock = clock
         self.faults = faults or FakeFaults()
         self.max_speed_m_s = max_speed_m_s
+        self.velocity_lag_s = velocity_lag_s
         self.home = home
         self.p = np.zeros(3)
         self.v = np.zeros(3)
@@ -67,11 +78,19 @@ class FakeAutopilot:
         self.armed = False
         self.setpoint: OffboardSetpoint | None = None
         self.setpoints: list[tuple[float, OffboardSetpoint]] = []
+        self.takeoff_alt_m = 2.5
         self.calls: list[str] = []
         self.texts: list[str] = []
         self.emergency_holds = 0
         self._t = clock.now()
         self._offboard_t: float | None = None
+        self.params: dict[str, float] = {
+            "COM_OF_LOSS_T": 1.0,
+            "COM_RC_IN_MODE": 1,
+            **RECOMMENDED_PX4_PARAMS,
+        }
+        if self.faults.disarmed_in_offboard:
+            self.mode = Mode.OFFBOARD
 
     # -- model -----------------------------------------------------------------------
     def _advance(self) -> None:
@@ -96,9 +115,12 @@ class FakeAutopilot:
             speed = float(np.hypot(v[0], v[1]))
             if speed > self.max_speed_m_s:
                 v[:2] *= self.max_speed_m_s / speed
-            self.v = v
+            lag = 1.0 if self.velocity_lag_s <= 0 else 1.0 - math.exp(-dt / self.velocity_lag_s)
+            self.v = self.v + (v - self.v) * lag
         elif self.mode is Mode.LAND:
             self.v = np.array([0.0, 0.0, 1.0])
+        elif self.mode is Mode.HOLD and self.armed and self.p[2] > -self.takeoff_alt_m + 0.01:
+            self.v = np.array([0.0, 0.0, -0.5])  # the rest of the climb, in HOLD
         else:
             self.v = np.zeros(3)
         self.p = self.p + self.v * dt
@@ -147,17 +169,26 @@ class FakeAutopilot:
     async def set_takeoff_altitude(self, altitude_m: float) -> None:
         self.takeoff_alt_m = altitude_m
 
+    async def get_param(self, name: str) -> float | None:
+        return self.params.get(name)
+
+    async def arming_problems(self) -> list[str]:
+        return ["No offboard signal"] if self.mode is Mode.OFFBOARD and not self.armed else []
+
     async def arm(self) -> None:
         self.calls.append("arm")
         if self.faults.deny_arming:
             self.texts.append("Arming denied: Resolve system health failures first")
+            raise ArmingDenied("arming denied: COMMAND_DENIED")
+        if self.mode is Mode.OFFBOARD and self.setpoint is None:
+            self.texts.append("Arming denied: No offboard signal")
             raise ArmingDenied("arming denied: COMMAND_DENIED")
         self.armed = True
 
     async def takeoff(self) -> None:
         self.calls.append("takeoff")
         self._advance()
-        self.p[2] = -self.takeoff_alt_m
+        self.p[2] = -(self.takeoff_alt_m - self.faults.takeoff_short_m)
         self.mode = Mode.HOLD
 
     async def send_setpoint(self, setpoint: OffboardSetpoint) -> None:

@@ -23,6 +23,7 @@ from typing import Any
 from coaa_offboard.mission.schema import Mission
 from coaa_offboard.mock import LinkConfig, MockAutopilot, MockConfig
 from coaa_offboard.mock.geo import GeoPoint
+from coaa_offboard.px4_safety import RECOMMENDED_PX4_PARAMS
 from coaa_offboard.sim.clearance import ClearanceTally, Truth, TruthWatcher
 from coaa_offboard.sim.rangefinder import RangefinderParams
 from coaa_offboard.sim.rangefinder_node import MockPoseSource, RangefinderNode
@@ -78,7 +79,9 @@ class SimStack:
     sensor
         Rangefinder model; default range R_OBS of the mission, 10 Hz.
     mock_params
-        PX4 parameter overrides for the mock.
+        PX4 parameter overrides for the mock, on top of the recommended failsafe set
+        (:data:`coaa_offboard.px4_safety.RECOMMENDED_PX4_PARAMS`) that ``coaa-fly``
+        expects of a vehicle, as ``coaa-sitl`` applies it to PX4 SITL.
     zenoh_config
         The user's Zenoh JSON5 config for the sim's session; default a loopback peer
         listening on a free port (:attr:`zenoh_endpoint`).
@@ -120,7 +123,7 @@ class SimStack:
         """Where the sim's own session listens (None with ``zenoh_config``)."""
         self._ready_after_s = ready_after_s
         self.sensor = sensor or RangefinderParams(range_max_m=mission.planner.r_obs_m)
-        self._mock_params = dict(mock_params or {})
+        self._mock_params = {**RECOMMENDED_PX4_PARAMS, **(mock_params or {})}
         self._seed = seed
         self.mock: MockAutopilot | None = None
         self.node: RangefinderNode | None = None

@@ -587,6 +587,7 @@ def _worker_main(argv: Sequence[str]) -> int:
     from coaa_offboard.mission import load_mission
     from coaa_offboard.mock import LinkConfig, MockAutopilot, MockConfig
     from coaa_offboard.mock.geo import GeoPoint
+    from coaa_offboard.px4_safety import RECOMMENDED_PX4_PARAMS
     from coaa_offboard.sim.rangefinder import RangefinderParams
     from coaa_offboard.sim.rangefinder_node import MockPoseSource, RangefinderNode
     from coaa_offboard.sim.worlds import build_world
@@ -613,6 +614,7 @@ def _worker_main(argv: Sequence[str]) -> int:
         onboard=LinkConfig(remote_port=args.mavlink_port),
         gcs=None,
         ready_after_s=2.0,
+        params=dict(RECOMMENDED_PX4_PARAMS),
         seed=args.seed,
     )
     published_s: list[float] = []

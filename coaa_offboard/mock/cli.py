@@ -32,6 +32,7 @@ from coaa_offboard.mock.autopilot import MockAutopilot
 from coaa_offboard.mock.config import DEFAULT_HOME, DEFAULT_STREAM_RATES_HZ, LinkConfig, MockConfig
 from coaa_offboard.mock.faults import Fault, parse_fault
 from coaa_offboard.mock.geo import GeoPoint
+from coaa_offboard.px4_safety import RECOMMENDED_PX4_PARAMS
 
 if TYPE_CHECKING:
     from coaa_offboard.sim.rangefinder_node import WorldSource
@@ -101,7 +102,19 @@ def build_parser() -> argparse.ArgumentParser:
         help="stream rate, e.g. ATTITUDE=100; streams: " + ", ".join(DEFAULT_STREAM_RATES_HZ),
     )
     parser.add_argument(
-        "--param", type=_assignment, action="append", default=[], metavar="NAME=VALUE"
+        "--param",
+        type=_assignment,
+        action="append",
+        default=[],
+        metavar="NAME=VALUE",
+        help="set a PX4 parameter (after the failsafe set coaa-fly expects: offboard loss "
+        "Hold, RC loss Hold, data-link loss Land)",
+    )
+    parser.add_argument(
+        "--px4-defaults",
+        action="store_true",
+        help="start with PX4's stock failsafe parameters instead (coaa-fly refuses to fly "
+        "them: offboard loss falls through to Return)",
     )
     parser.add_argument(
         "--fault", type=_fault, action="append", default=[], metavar="NAME[=VALUE][@T]"
@@ -170,7 +183,7 @@ def config_from_args(args: argparse.Namespace, *, home: GeoPoint | None = None) 
         ready_after_s=args.ready_after,
         physics_rate_hz=args.physics_rate,
         stream_rates_hz=dict(args.rate),
-        params=dict(args.param),
+        params={**({} if args.px4_defaults else RECOMMENDED_PX4_PARAMS), **dict(args.param)},
         faults=tuple(args.fault),
         seed=args.seed,
     )

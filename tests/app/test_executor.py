@@ -154,19 +154,87 @@ def test_sensor_silence_holds_position_then_aborts_with_hold() -> None:
     assert late[-1][0] - silent_s == pytest.approx(5.0, abs=0.1)
 
 
-def test_stop_request_holds_then_switches_to_hold_within_a_second() -> None:
+def test_stop_request_brakes_to_rest_then_switches_to_hold() -> None:
+    marks: dict[str, Any] = {}
+
     async def stop_when_moving(ex: Executor, ap: FakeAutopilot, clock: FakeClock) -> None:
         await _until(lambda: ex.state is State.FOLLOW and np.hypot(*ap.v[:2]) >= 2.0)
-        stop_t = clock.now()
+        marks["t"], marks["p"], marks["v"] = clock.now(), ap.p[:2].copy(), ap.v[:2].copy()
         ex.request_stop("SIGINT")
         await _until(lambda: "hold" in ap.calls)
-        assert clock.now() - stop_t <= 1.0
+        marks["hold_t"], marks["hold_v"] = clock.now(), np.hypot(*ap.v[:2])
 
-    result, ap, _ = _fly(during=stop_when_moving)
+    result, ap, ex = _fly(during=stop_when_moving)
     assert result.exit_reason == "interrupted"
     assert "SIGINT" in result.message
     assert ap.mode is Mode.HOLD
     assert ap.setpoints[-1][1].hold
+    # HOLD only once at rest (HOLD started while braking swings back on PX4), within 3 s.
+    assert marks["hold_v"] < ex.config.rest_speed_m_s
+    assert marks["hold_t"] - marks["t"] <= 3.0
+    # Braked towards the rest point half a second ahead, not back to the signal point.
+    u = marks["v"] / np.hypot(*marks["v"])
+    along = float((ap.p[:2] - marks["p"]) @ u)
+    assert 0.3 * np.hypot(*marks["v"]) < along < 0.7 * np.hypot(*marks["v"])
+    after = [sp for t, sp in ap.setpoints if t >= marks["t"]]
+    assert after and all(sp.hold for sp in after)
+
+
+def test_mission_end_brakes_to_rest_then_hold_then_land() -> None:
+    result, ap, _ = _fly()
+    assert result.ok, result.message
+    assert ap.calls[-2:] == ["hold", "land"]  # HOLD first: PX4 returns to it after landing
+    assert ap.mode is Mode.HOLD and not ap.armed
+
+
+def test_disarmed_in_offboard_is_switched_to_hold_before_arming() -> None:
+    result, ap, _ = _fly(FakeFaults(disarmed_in_offboard=True))
+    assert result.ok, result.message
+    assert ap.calls[:3] == ["connect", "hold", "wait_healthy"]
+    assert ap.texts == []  # no "Arming denied: No offboard signal"
+
+
+def test_unsafe_px4_failsafe_is_refused_before_arming() -> None:
+    clock = FakeClock()
+    ap = FakeAutopilot(clock)
+    ap.params.update({"COM_OBL_RC_ACT": 0, "NAV_RCL_ACT": 2})  # PX4's defaults
+    mission = make_mission(waypoints=WAYPOINTS)
+    ex = Executor(
+        ap, make_mission_planner(mission, 20.0), FakeScans(clock), _config(), clock=clock,
+        watchdog=False,
+    )  # fmt: skip
+    result = asyncio.run(asyncio.wait_for(ex.run(), 60.0))
+    assert result.exit_reason == "preflight_failed"
+    assert "COM_OBL_RC_ACT = 0 (Position mode)" in result.message
+    assert "--allow-unsafe-failsafe" in result.message
+    assert "arm" not in ap.calls and ap.setpoints == []
+
+    clock2 = FakeClock()
+    ap2 = FakeAutopilot(clock2)
+    ap2.params.update({"COM_OBL_RC_ACT": 0, "NAV_RCL_ACT": 2})
+    ex2 = Executor(
+        ap2, make_mission_planner(mission, 20.0), FakeScans(clock2),
+        _config(allow_unsafe_failsafe=True), clock=clock2, watchdog=False,
+    )  # fmt: skip
+    result2 = asyncio.run(asyncio.wait_for(ex2.run(), 60.0))
+    assert result2.ok, result2.message
+
+
+def test_takeoff_waits_for_the_altitude_climbed_in_hold() -> None:
+    seen: dict[str, float] = {}
+
+    async def watch(ex: Executor, ap: FakeAutopilot, clock: FakeClock) -> None:
+        send = ap.send_setpoint
+
+        async def first(sp: Any) -> None:  # the FIRST_SETPOINT state's one send
+            seen.setdefault("alt", -float(ap.p[2]))
+            await send(sp)
+
+        ap.send_setpoint = first  # type: ignore[method-assign]
+
+    result, _, _ = _fly(FakeFaults(takeoff_short_m=0.8), during=watch)
+    assert result.ok, result.message
+    assert seen["alt"] >= 2.5 - 0.3  # not the 1.7 m where TAKEOFF ended
 
 
 class _HangingPlanner:

@@ -1,15 +1,15 @@
-"""PX4 failsafe parameters judged at PREFLIGHT (coaa_offboard.app.px4_safety)."""
+"""PX4 failsafe parameters judged at PREFLIGHT (coaa_offboard.px4_safety)."""
 
 from __future__ import annotations
 
 import pytest
 
-from coaa_offboard.app.px4_safety import (
+from coaa_offboard.mock.params import DEFAULT_PARAMS
+from coaa_offboard.px4_safety import (
     FAILSAFE_PARAMS,
     RECOMMENDED_PX4_PARAMS,
     assess,
 )
-from coaa_offboard.mock.params import DEFAULT_PARAMS
 
 PX4_DEFAULTS = {d.name: d.default for d in DEFAULT_PARAMS}
 
