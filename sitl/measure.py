@@ -1,0 +1,140 @@
+#!/usr/bin/env python3
+"""Fly missions on PX4 SITL with coaa-sitl, fresh each time, and tabulate the ground truth.
+
+    python sitl/measure.py --px4-dir DIR [--instance N] [--gcs-port P] [--zenoh-port P]
+        [--runs 5] [--out runs/sitl-measure] [MISSION ...]
+
+Missions default to missions/estate_inventory.yaml and missions/factory_floor.yaml. Each run
+is ``coaa-sitl MISSION --fresh --log-dir OUT/<name>-<k>``; the table (markdown, the figures
+of docs/sitl.md) and ``OUT/measure.json`` come from the runs' summary.json. Also records the
+coaa-offboard commit (``git describe --always --dirty``) and PX4's.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import statistics
+import subprocess
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+REPO = Path(__file__).resolve().parents[1]
+DEFAULT_MISSIONS = ["missions/estate_inventory.yaml", "missions/factory_floor.yaml"]
+
+
+def _git(cwd: Path, *args: str) -> str:
+    res = subprocess.run(["git", *args], cwd=cwd, capture_output=True, text=True, check=False)
+    return res.stdout.strip() or "?"
+
+
+def _row(name: str, k: int, code: int, s: dict[str, Any], wall_s: float) -> dict[str, Any]:
+    iv = (s.get("truth", {}).get("intervals") or [{}])[0]
+    est = s.get("truth", {}).get("estimator", {})
+    return {
+        "mission": name,
+        "run": k,
+        "exit_code": code,
+        "exit_reason": s.get("exit_reason"),
+        "waypoints": f"{s.get('waypoints_reached')}/{s.get('waypoints_total')}",
+        "collisions": s.get("collisions"),
+        "min_clearance_m": s.get("min_clearance_m"),
+        "truth_samples": s.get("truth_samples"),
+        "flight_time_s": s.get("flight_time_s"),
+        "armed_s": iv.get("armed_s"),
+        "takeoff_s": iv.get("takeoff_s"),
+        "climb_90_s": iv.get("climb_90_s"),
+        "takeoff_altitude_m": iv.get("takeoff_altitude_m"),
+        "offboard_altitude_m": iv.get("offboard_altitude_m"),
+        "landing_s": iv.get("landing_s"),
+        "landing_drift_m": iv.get("landing_drift_m"),
+        "estimate_error_p50_m": est.get("error_p50_m"),
+        "estimate_error_max_m": est.get("error_max_m"),
+        "origin_offset_ne_m": est.get("origin_offset_ne_m"),
+        "wall_s": round(wall_s, 1),
+    }
+
+
+COLUMNS = [
+    "mission", "run", "exit_reason", "waypoints", "collisions", "min_clearance_m",
+    "flight_time_s", "takeoff_s", "climb_90_s", "landing_s", "landing_drift_m",
+    "offboard_altitude_m", "estimate_error_p50_m",
+]  # fmt: skip
+
+
+def table(rows: list[dict[str, Any]]) -> str:
+    out = ["| " + " | ".join(COLUMNS) + " |", "|" + "---|" * len(COLUMNS)]
+    for r in rows:
+        out.append("| " + " | ".join(str(r.get(c)) for c in COLUMNS) + " |")
+    return "\n".join(out)
+
+
+def ranges(rows: list[dict[str, Any]]) -> dict[str, dict[str, Any]]:
+    """Per mission: runs complete, contacts, and min/median/max of the figures."""
+    out: dict[str, dict[str, Any]] = {}
+    for name in dict.fromkeys(r["mission"] for r in rows):
+        rs = [r for r in rows if r["mission"] == name]
+        done = [r for r in rs if r["exit_reason"] == "mission_complete"]
+        summary: dict[str, Any] = {
+            "runs": len(rs),
+            "complete": len(done),
+            "zero_contacts": sum(1 for r in rs if r["collisions"] == 0),
+        }
+        for key in ("min_clearance_m", "flight_time_s", "takeoff_s", "climb_90_s",
+                    "landing_s", "landing_drift_m", "estimate_error_p50_m"):  # fmt: skip
+            vals = [r[key] for r in rs if isinstance(r.get(key), int | float)]
+            if vals:
+                summary[key] = [min(vals), round(statistics.median(vals), 3), max(vals)]
+        out[name] = summary
+    return out
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("missions", nargs="*", default=DEFAULT_MISSIONS)
+    ap.add_argument("--px4-dir", required=True)
+    ap.add_argument("--instance", default="0")
+    ap.add_argument("--gcs-port", default=None)
+    ap.add_argument("--zenoh-port", default=None)
+    ap.add_argument("--runs", type=int, default=5)
+    ap.add_argument("--out", type=Path, default=Path("runs/sitl-measure"))
+    args = ap.parse_args()
+    args.out.mkdir(parents=True, exist_ok=True)
+    meta = {
+        "coaa_offboard": _git(REPO, "describe", "--always", "--dirty"),
+        "px4": _git(Path(args.px4_dir), "rev-parse", "--short=10", "HEAD"),
+        "date": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()),
+        "instance": args.instance,
+    }
+    rows: list[dict[str, Any]] = []
+    for mission in args.missions:
+        name = Path(mission).stem
+        for k in range(1, args.runs + 1):
+            log_dir = args.out / f"{name}-{k}"
+            cmd = [sys.executable, "-m", "coaa_offboard.sitl.cli", mission, "--px4-dir",
+                   args.px4_dir, "--instance", args.instance, "--fresh", "--log-dir",
+                   str(log_dir)]  # fmt: skip
+            if args.gcs_port:
+                cmd += ["--gcs-port", args.gcs_port]
+            if args.zenoh_port:
+                cmd += ["--zenoh-port", args.zenoh_port]
+            t0 = time.monotonic()
+            code = subprocess.run(cmd, check=False).returncode
+            try:
+                s = json.loads((log_dir / "summary.json").read_text())
+            except (OSError, ValueError):
+                s = {}
+            rows.append(_row(name, k, code, s, time.monotonic() - t0))
+            print(table(rows[-1:]).splitlines()[-1], flush=True)
+    result = {"meta": meta, "ranges": ranges(rows), "runs": rows}
+    (args.out / "measure.json").write_text(json.dumps(result, indent=2) + "\n")
+    print(json.dumps(meta))
+    print(table(rows))
+    print(json.dumps(result["ranges"], indent=2))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
