@@ -88,10 +88,11 @@ TAKEOFF_SPOOL_S = 2.0
 TAKEOFF_RAMP_S = 2.0
 
 # Land detector and failsafe timing.
-# On the ground this long after flying -> "Landing detected". PX4 SITL (SIH): 1.7-2.7 s
-# from touchdown by the ground truth to the text (tests/data/px4_traces/), its land
-# detector's hysteresis on an estimate that still reads 0.1-0.4 m above the ground.
-LAND_DETECT_S = 2.2
+# On the ground this long after flying -> "Landing detected". PX4 SITL (SIH): 1.8, 2.8,
+# 3.5, 4.2 and 8.7 s from touchdown by the ground truth to the text in five recorded
+# landings (tests/data/px4_traces/), its land detector's hysteresis on an estimate that
+# still reads 0.1-0.4 m above the ground and settles.
+LAND_DETECT_S = 3.0
 TAKEOFF_DETECT_ALT_M = 0.05
 OFFBOARD_LOSS_DETECT_S = 0.04  # PX4: failsafe 1.04 s after the last setpoint (T = 1.0 s)
 
@@ -486,6 +487,8 @@ class AutopilotCore:
             descent_max_m_s=p["MPC_Z_VEL_MAX_DN"],
             land_alt1_m=p["MPC_LAND_ALT1"],
             land_alt2_m=p["MPC_LAND_ALT2"],
+            land_alt3_m=p["MPC_LAND_ALT3"],
+            land_crawl_m_s=p["MPC_LAND_CRWL"],
             return_alt_m=p["RTL_RETURN_ALT"],
             descend_alt_m=p["RTL_DESCEND_ALT"],
             cone_angle_deg=p["RTL_CONE_ANG"],

@@ -131,6 +131,9 @@ class AutoLimits:
         ``MPC_Z_VEL_MAX_DN`` [m/s], above ``land_alt1_m``.
     land_alt1_m, land_alt2_m
         ``MPC_LAND_ALT1`` / ``_ALT2`` [m]: landing slows down linearly between them.
+    land_alt3_m, land_crawl_m_s
+        ``MPC_LAND_ALT3`` [m] / ``MPC_LAND_CRWL`` [m/s]: below ALT3 (by the distance
+        sensor, which SIH has) PX4 descends at the crawl speed.
     return_alt_m
         ``RTL_RETURN_ALT`` [m above home]: the highest RTL climbs.
     descend_alt_m
@@ -158,6 +161,8 @@ class AutoLimits:
     descent_max_m_s: float = 1.5
     land_alt1_m: float = 10.0
     land_alt2_m: float = 5.0
+    land_alt3_m: float = 1.0
+    land_crawl_m_s: float = 0.3
     return_alt_m: float = 30.0
     descend_alt_m: float = 10.0
     cone_angle_deg: float = 45.0
@@ -170,6 +175,8 @@ class AutoLimits:
 
 def landing_speed_m_s(limits: AutoLimits, altitude_m: float) -> float:
     """PX4's landing descent rate at an altitude above ground [m/s]."""
+    if altitude_m <= limits.land_alt3_m:
+        return limits.land_crawl_m_s
     lo, hi = limits.land_alt2_m, limits.land_alt1_m
     if altitude_m <= lo or hi <= lo:
         return limits.land_speed_m_s if altitude_m <= hi else limits.descent_max_m_s

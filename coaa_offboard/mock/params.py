@@ -62,6 +62,8 @@ DEFAULT_PARAMS: tuple[ParamDef, ...] = (
     _f("MPC_JERK_AUTO", 4.0),
     _f("MPC_LAND_ALT1", 10.0),
     _f("MPC_LAND_ALT2", 5.0),
+    _f("MPC_LAND_ALT3", 1.0),
+    _f("MPC_LAND_CRWL", 0.3),
     _f("MPC_LAND_SPEED", 0.7),
     _f("MPC_TILTMAX_AIR", 45.0),
     _f("MPC_TKO_RAMP_T", 3.0),
