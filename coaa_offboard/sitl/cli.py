@@ -320,8 +320,9 @@ def run(opts: SitlOptions, mission: Any) -> int:
         format="%(asctime)s %(levelname)s %(name)s: %(message)s",
     )
     world = build_world(mission.sim.world.spec())
-    params, source = flight_params(mission)
-    _log.info("parameters (%s): %s", source, params)
+    params = flight_params(mission)
+    _log.info("parameters: %s", params)
+    source = "RECOMMENDED_PX4_PARAMS + SIH origin"
     (log_dir / "px4-params.json").write_text(
         json.dumps({"source": source, "params": params}, indent=2) + "\n"
     )

@@ -15,46 +15,17 @@ PX4 holds, so the world and the truth agree exactly.
 
 from __future__ import annotations
 
-import importlib
 import re
 from pathlib import Path
 
 from coaa_offboard.errors import ConfigError
 from coaa_offboard.mission.schema import Mission
-
-SAFETY_PARAMS_FALLBACK: dict[str, float] = {
-    # Offboard signal lost for COM_OF_LOSS_T: Hold where it is (PX4's default 0, Position
-    # mode, falls back without RC to NAV_RCL_ACT = Return, which climbs and flies straight
-    # home across the obstacles).
-    "COM_OBL_RC_ACT": 5.0,
-    "COM_OF_LOSS_T": 1.0,
-    # RC lost (on a vehicle with RC): Hold, not Return.
-    "NAV_RCL_ACT": 1.0,
-    # No heartbeat from the app for COM_DL_LOSS_T: Land where it holds (Return would cross
-    # the obstacles).
-    "NAV_DLL_ACT": 3.0,
-    # Geofence breach: Hold.
-    "GF_ACTION": 2.0,
-}
-"""Used only in a tree without ``coaa_offboard.px4_safety``."""
-
-INT_PARAMS = frozenset({"COM_OBL_RC_ACT", "NAV_RCL_ACT", "NAV_DLL_ACT", "GF_ACTION"})
+from coaa_offboard.px4_safety import RECOMMENDED_PX4_PARAMS
 
 
-_SAFETY_MODULES = ("coaa_offboard.px4_safety", "coaa_offboard.app.px4_safety")
-
-
-def recommended_params() -> tuple[dict[str, float], str]:
-    """The project's recommended PX4 parameters, and where they came from."""
-    for name in _SAFETY_MODULES:
-        try:
-            module = importlib.import_module(name)
-        except ModuleNotFoundError:
-            continue
-        params = getattr(module, "RECOMMENDED_PX4_PARAMS", None)
-        if isinstance(params, dict):
-            return {str(k): float(v) for k, v in params.items()}, f"{name}.RECOMMENDED_PX4_PARAMS"
-    return dict(SAFETY_PARAMS_FALLBACK), "coaa_offboard.sitl.params.SAFETY_PARAMS_FALLBACK"
+def recommended_params() -> dict[str, float]:
+    """The project's recommended PX4 parameters (a copy)."""
+    return {name: float(value) for name, value in RECOMMENDED_PX4_PARAMS.items()}
 
 
 def sih_origin_params(mission: Mission) -> dict[str, float]:
@@ -66,10 +37,9 @@ def sih_origin_params(mission: Mission) -> dict[str, float]:
     return out
 
 
-def flight_params(mission: Mission) -> tuple[dict[str, float], str]:
-    """Every parameter ``coaa-sitl`` sets for ``mission``, and the recommended set's source."""
-    params, source = recommended_params()
-    return {**params, **sih_origin_params(mission)}, source
+def flight_params(mission: Mission) -> dict[str, float]:
+    """Every parameter ``coaa-sitl`` sets for ``mission``."""
+    return {**recommended_params(), **sih_origin_params(mission)}
 
 
 _LINE = re.compile(r"^\s*(\d+)\s+(\d+)\s+([A-Z0-9_]{1,16})\s+(\S+)\s+(\d+)\s*$")

@@ -7,24 +7,35 @@ from pathlib import Path
 import pytest
 
 from coaa_offboard.errors import ConfigError
+from coaa_offboard.px4_safety import RECOMMENDED_PX4_PARAMS
 from coaa_offboard.sitl.cli import zenoh_config_text
-from coaa_offboard.sitl.params import SAFETY_PARAMS_FALLBACK, read_params_file, recommended_params
+from coaa_offboard.sitl.params import flight_params, read_params_file, recommended_params
 
 SITL = Path(__file__).resolve().parents[2] / "sitl"
 
 
 def test_params_file_is_the_recommended_set() -> None:
-    params, source = recommended_params()
-    if "RECOMMENDED_PX4_PARAMS" not in source:
-        pytest.skip("coaa_offboard.px4_safety.RECOMMENDED_PX4_PARAMS is not in this tree")
-    assert read_params_file(SITL / "coaa-px4.params") == params
+    assert read_params_file(SITL / "coaa-px4.params") == {
+        k: float(v) for k, v in RECOMMENDED_PX4_PARAMS.items()
+    }
 
 
-def test_fallback_is_the_recommended_set() -> None:
-    params, source = recommended_params()
-    if "RECOMMENDED_PX4_PARAMS" not in source:
-        pytest.skip("coaa_offboard.px4_safety.RECOMMENDED_PX4_PARAMS is not in this tree")
-    assert params == SAFETY_PARAMS_FALLBACK
+def test_coaa_sitl_sets_the_recommended_set_and_the_sih_origin(tmp_path: Path) -> None:
+    from coaa_offboard.mission import load_mission
+
+    text = (SITL.parent / "missions" / "factory_floor.yaml").read_text()
+    path = tmp_path / "factory_in_johor.yaml"
+    path.write_text(text + "  home: {lat_deg: 1.4927, lon_deg: 103.7414, alt_m: 32.0}\n")
+    mission = load_mission(path)
+    params = flight_params(mission)
+    home = mission.sim_home
+    assert params == {
+        **recommended_params(),
+        "SIH_LOC_LAT0": home.lat_deg,
+        "SIH_LOC_LON0": home.lon_deg,
+        **({} if home.alt_m is None else {"SIH_LOC_H0": home.alt_m}),
+    }
+    assert (home.lat_deg, home.lon_deg, home.alt_m) == (1.4927, 103.7414, 32.0)
 
 
 def test_params_file_types() -> None:
