@@ -5,9 +5,11 @@
         [--runs 5] [--out runs/sitl-measure] [MISSION ...]
 
 Missions default to missions/estate_inventory.yaml and missions/factory_floor.yaml. Each run
-is ``coaa-sitl MISSION --fresh --log-dir OUT/<name>-<k>``; the table (markdown, the figures
-of docs/sitl.md) and ``OUT/measure.json`` come from the runs' summary.json. Also records the
-coaa-offboard commit (``git describe --always --dirty``) and PX4's.
+is ``coaa-sitl MISSION --fresh --log-dir OUT/<name>-<k>`` (``--mock-runs N``: also
+``coaa-fly MISSION --sim`` N times, the mock on a free port, for the mock against PX4); the
+table (markdown, the figures of docs/sitl.md) and ``OUT/measure.json`` come from the runs'
+summary.json. Also records the coaa-offboard commit (``git describe --always --dirty``) and
+PX4's.
 """
 
 from __future__ import annotations
@@ -30,10 +32,38 @@ def _git(cwd: Path, *args: str) -> str:
     return res.stdout.strip() or "?"
 
 
-def _row(name: str, k: int, code: int, s: dict[str, Any], wall_s: float) -> dict[str, Any]:
+def app_phases(log_dir: Path) -> dict[str, float | None]:
+    """From coaa-fly's flight.jsonl, as the app saw them (the same on the mock and on PX4):
+    ``app_takeoff_s`` arming to OFFBOARD started, ``app_landing_s`` waiting for the
+    landing to done (disarmed)."""
+    t: dict[str, float] = {}
+    try:
+        lines = (log_dir / "flight.jsonl").read_text().splitlines()
+    except OSError:
+        lines = []
+    for line in lines:
+        d = json.loads(line)
+        if d.get("type") == "event" and d.get("name") not in t:
+            t[d["name"]] = d["t_s"]
+        if d.get("type") == "state" and d.get("state") not in t:
+            t[d["state"]] = d["t_s"]
+
+    def span(a: str, b: str) -> float | None:
+        return round(t[b] - t[a], 2) if a in t and b in t else None
+
+    return {
+        "app_takeoff_s": span("arm", "offboard_start"),
+        "app_landing_s": span("wait_landed", "done"),
+    }
+
+
+def _row(
+    name: str, k: int, code: int, s: dict[str, Any], wall_s: float, log_dir: Path, where: str
+) -> dict[str, Any]:
     iv = (s.get("truth", {}).get("intervals") or [{}])[0]
     est = s.get("truth", {}).get("estimator", {})
     return {
+        "on": where,
         "mission": name,
         "run": k,
         "exit_code": code,
@@ -53,14 +83,15 @@ def _row(name: str, k: int, code: int, s: dict[str, Any], wall_s: float) -> dict
         "estimate_error_p50_m": est.get("error_p50_m"),
         "estimate_error_max_m": est.get("error_max_m"),
         "origin_offset_ne_m": est.get("origin_offset_ne_m"),
+        **app_phases(log_dir),
         "wall_s": round(wall_s, 1),
     }
 
 
 COLUMNS = [
-    "mission", "run", "exit_reason", "waypoints", "collisions", "min_clearance_m",
+    "on", "mission", "run", "exit_reason", "waypoints", "collisions", "min_clearance_m",
     "flight_time_s", "takeoff_s", "climb_90_s", "landing_s", "landing_drift_m",
-    "offboard_altitude_m", "estimate_error_p50_m",
+    "offboard_altitude_m", "estimate_error_p50_m", "app_takeoff_s", "app_landing_s",
 ]  # fmt: skip
 
 
@@ -74,8 +105,8 @@ def table(rows: list[dict[str, Any]]) -> str:
 def ranges(rows: list[dict[str, Any]]) -> dict[str, dict[str, Any]]:
     """Per mission: runs complete, contacts, and min/median/max of the figures."""
     out: dict[str, dict[str, Any]] = {}
-    for name in dict.fromkeys(r["mission"] for r in rows):
-        rs = [r for r in rows if r["mission"] == name]
+    for name in dict.fromkeys(f"{r['on']}:{r['mission']}" for r in rows):
+        rs = [r for r in rows if f"{r['on']}:{r['mission']}" == name]
         done = [r for r in rs if r["exit_reason"] == "mission_complete"]
         summary: dict[str, Any] = {
             "runs": len(rs),
@@ -83,7 +114,8 @@ def ranges(rows: list[dict[str, Any]]) -> dict[str, dict[str, Any]]:
             "zero_contacts": sum(1 for r in rs if r["collisions"] == 0),
         }
         for key in ("min_clearance_m", "flight_time_s", "takeoff_s", "climb_90_s",
-                    "landing_s", "landing_drift_m", "estimate_error_p50_m"):  # fmt: skip
+                    "landing_s", "landing_drift_m", "estimate_error_p50_m", "app_takeoff_s",
+                    "app_landing_s"):  # fmt: skip
             vals = [r[key] for r in rs if isinstance(r.get(key), int | float)]
             if vals:
                 summary[key] = [min(vals), round(statistics.median(vals), 3), max(vals)]
@@ -91,7 +123,25 @@ def ranges(rows: list[dict[str, Any]]) -> dict[str, dict[str, Any]]:
     return out
 
 
+def fly_mock(mission: str, log_dir: Path) -> int:
+    """``coaa-fly MISSION --sim``, with the mock on a free UDP port: 14540 may be where
+    another engineer's PX4 SITL instance 0 sends, and --sim would take it when it is free."""
+    import asyncio
+
+    from coaa_offboard.app.cli import FlyOptions, run_flight
+    from coaa_offboard.app.sim_stack import SimStack, free_udp_port
+    from coaa_offboard.mission import load_mission
+
+    m = load_mission(mission)
+    with SimStack(m, mavlink_port=free_udp_port(), ready_after_s=2.0) as stack:
+        opts = FlyOptions(log_dir=log_dir, progress=False)
+        out = asyncio.run(run_flight(m, opts, sim_stack=stack))
+    return out.exit_code
+
+
 def main() -> int:
+    if len(sys.argv) == 4 and sys.argv[1] == "--mock-one":
+        return fly_mock(sys.argv[2], Path(sys.argv[3]))
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("missions", nargs="*", default=DEFAULT_MISSIONS)
     ap.add_argument("--px4-dir", required=True)
@@ -100,6 +150,12 @@ def main() -> int:
     ap.add_argument("--zenoh-port", default=None)
     ap.add_argument("--runs", type=int, default=5)
     ap.add_argument("--out", type=Path, default=Path("runs/sitl-measure"))
+    ap.add_argument(
+        "--mock-runs",
+        type=int,
+        default=0,
+        help="also fly each mission N times on the mock (coaa-fly --sim)",
+    )
     args = ap.parse_args()
     args.out.mkdir(parents=True, exist_ok=True)
     meta = {
@@ -126,7 +182,18 @@ def main() -> int:
                 s = json.loads((log_dir / "summary.json").read_text())
             except (OSError, ValueError):
                 s = {}
-            rows.append(_row(name, k, code, s, time.monotonic() - t0))
+            rows.append(_row(name, k, code, s, time.monotonic() - t0, log_dir, "px4"))
+            print(table(rows[-1:]).splitlines()[-1], flush=True)
+        for k in range(1, args.mock_runs + 1):
+            log_dir = args.out / f"{name}-mock-{k}"
+            cmd = [sys.executable, __file__, "--mock-one", mission, str(log_dir)]
+            t0 = time.monotonic()
+            code = subprocess.run(cmd, check=False).returncode
+            try:
+                s = json.loads((log_dir / "summary.json").read_text())
+            except (OSError, ValueError):
+                s = {}
+            rows.append(_row(name, k, code, s, time.monotonic() - t0, log_dir, "mock"))
             print(table(rows[-1:]).splitlines()[-1], flush=True)
     result = {"meta": meta, "ranges": ranges(rows), "runs": rows}
     (args.out / "measure.json").write_text(json.dumps(result, indent=2) + "\n")

@@ -35,8 +35,9 @@ ESTIMATE_TOPIC = "vehicle_local_position"
 STATUS_TOPIC = "vehicle_status"
 ARMED = 2
 NAV_OFFBOARD, NAV_TAKEOFF, NAV_LAND, NAV_HOLD = 14, 17, 18, 4
-REST_SPEED_M_S = 0.2
-"""Horizontal speed [m/s] below which the vehicle counts as at rest."""
+REST_SPEED_M_S = 0.5
+"""Horizontal speed [m/s] below which the vehicle counts as at rest. PX4's HOLD wanders at
+0.1-0.4 m/s on SITL (it holds the estimate, which drifts), so a stricter bound never holds."""
 
 Array = NDArray[np.float64]
 
@@ -270,11 +271,12 @@ def stop_report(track: Track, t_signal_s: float, window_s: float = 25.0) -> dict
     """How the vehicle stopped after a signal at PX4 time ``t_signal_s`` [s], by the truth.
 
     ``speed_m_s`` at the signal; ``rest_after_s`` until the horizontal speed stayed below
-    0.2 m/s to the end of the window (at least 1 s); ``rest_distance_m`` from the signal
-    point to the rest point;
+    :data:`REST_SPEED_M_S` to the end of the window (at least 1 s); ``rest_distance_m`` from
+    the signal point to the rest point; ``max_distance_m`` the farthest from it;
     ``overshoot_m`` the largest distance past the signal point along the direction of travel;
     ``reversal_m`` the largest distance flown back from the farthest point so far;
-    ``height_loss_m`` the signal's altitude minus the lowest one after it (while armed).
+    ``height_loss_m`` the signal's altitude minus the lowest one after it, ``height_gain_m``
+    the highest minus the signal's (while armed).
     Over ``window_s`` after the signal, or until disarm.
     """
     win = track.window(t_signal_s, t_signal_s + window_s)
@@ -305,6 +307,8 @@ def stop_report(track: Track, t_signal_s: float, window_s: float = 25.0) -> dict
         overshoot_m=_r(float(along.max()), 2),
         reversal_m=_r(reversal, 2),
         height_loss_m=_r(float(-p0[2] - win.altitude_m.min()), 2),
+        height_gain_m=_r(float(win.altitude_m.max() + p0[2]), 2),
+        max_distance_m=_r(float(np.hypot(rel[:, 0], rel[:, 1]).max()), 2),
         rest_after_s=None if rest_t is None else _r(rest_t - t_signal_s, 2),
         rest_distance_m=None
         if rest_t is None

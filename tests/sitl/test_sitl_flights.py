@@ -147,6 +147,7 @@ def test_stop_at_speed(tmp_path: Path) -> None:
     assert s["collisions"] == 0
     stop = s["stop"]
     assert stop["speed_m_s"] >= 4.0
-    assert stop["rest_distance_m"] is not None and stop["rest_distance_m"] <= 3.0, stop
+    assert stop["rest_after_s"] is not None, stop
+    assert stop["rest_distance_m"] <= 3.0, stop
     assert stop["reversal_m"] <= 0.5, stop
     assert stop["height_loss_m"] <= 0.3, stop

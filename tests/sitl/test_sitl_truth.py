@@ -116,13 +116,16 @@ def test_stop_report_measures_overshoot_reversal_and_height_loss() -> None:
     assert good["overshoot_m"] == pytest.approx(2.5, abs=0.01)
     assert good["reversal_m"] == pytest.approx(0.0, abs=0.01)
     assert good["height_loss_m"] == pytest.approx(0.0, abs=1e-6)
-    assert good["rest_distance_m"] == pytest.approx(2.4, abs=0.05)  # below 0.2 m/s
+    assert good["rest_distance_m"] == pytest.approx(2.25, abs=0.05)  # below 0.5 m/s
+    assert good["max_distance_m"] == pytest.approx(2.5, abs=0.01)
+    assert good["height_gain_m"] == pytest.approx(0.0, abs=1e-6)
     assert 1.0 < good["rest_after_s"] < 3.5
     bad = stop_report(swing_track(4.0, 1.0), 10.0)
     assert bad["reversal_m"] == pytest.approx(4.0, abs=0.01)
     assert bad["height_loss_m"] == pytest.approx(1.0, abs=1e-6)
     assert bad["rest_after_s"] > 6.0
     assert bad["rest_distance_m"] == pytest.approx(1.5, abs=0.05)
+    assert bad["max_distance_m"] == pytest.approx(2.5, abs=0.01)
 
 
 def test_stop_report_without_truth_after_the_signal() -> None:
