@@ -387,7 +387,8 @@ def run(opts: SitlOptions, mission: Any) -> int:
             n_signals = len(signals.received)
             child = subprocess.Popen(cmd, start_new_session=True)
             signals.child = child
-            fr.exit_code = child.wait()
+            code = child.wait()
+            fr.exit_code = code if code >= 0 else 128 - code  # killed by a signal: 128 + N
             signals.child = None
             fr.px4_end_s = link.px4_time_s()
             fr.signals = signals.received[n_signals:]
@@ -399,7 +400,7 @@ def run(opts: SitlOptions, mission: Any) -> int:
             deadline = time.monotonic() + opts.settle_s
             while link.armed and time.monotonic() < deadline:
                 time.sleep(0.2)
-    except FlightError as exc:
+    except (FlightError, OSError) as exc:
         _say(str(exc))
         return EXIT_FAILED
     finally:
@@ -414,7 +415,11 @@ def run(opts: SitlOptions, mission: Any) -> int:
             link.close()
         px4_code = px4.stop()
         _log.info("PX4 stopped (exit %s)", px4_code)
-        _finish(opts, mission, world, px4, runs)
+        try:
+            _finish(opts, mission, world, px4, runs)
+        except Exception:
+            _log.exception("ground-truth analysis failed")
+            _say(f"ground-truth analysis failed (see {log_dir / 'coaa-sitl.log'})")
     codes = [r.exit_code for r in runs]
     return next((c for c in codes if c != 0), EXIT_OK) if codes else EXIT_FAILED
 
@@ -492,6 +497,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         return EXIT_USAGE
     try:
         return run(opts, mission)
+    except ConfigError as exc:
+        print(f"coaa-sitl: {exc}", file=sys.stderr)
+        return EXIT_USAGE
     except KeyboardInterrupt:
         _say("interrupted")
         return 130
