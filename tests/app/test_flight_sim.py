@@ -99,33 +99,44 @@ def test_offboard_rejected(tmp_path: Path) -> None:
     assert max(np.hypot(p[0], p[1]) for p in truth.p) < 1.0  # no horizontal flight
 
 
-def test_stop_request_mid_flight_holds_then_hold_mode_within_1s(tmp_path: Path) -> None:
-    mission = make_mission(waypoints=FAST, v_max=5.0, cruise=4.0)
-    marks: dict[str, float] = {}
+def test_stop_at_5_m_s_brakes_to_rest_without_swinging_back(tmp_path: Path) -> None:
+    """Issue goals, on the mock: at rest within 3 m past the signal point, no reversal over
+    0.5 m, no height loss over 0.3 m; HOLD only once at rest."""
+    mission = make_mission(waypoints=FAST, v_max=5.0, cruise=5.0)
+    marks: dict[str, Any] = {}
 
     async def stop(ex: Executor, stack: SimStack) -> None:
-        await until(lambda: ex.state is State.FOLLOW and _speed(stack) > 3.0)
+        await until(lambda: ex.state is State.FOLLOW and _speed(stack) >= 4.5)
         marks["stop"] = time.monotonic()
+        marks["v"] = _speed(stack)
         ex.request_stop("SIGINT")  # what the SIGINT handler calls
 
     out, truth, _, _ = fly_sim(mission, tmp_path, during=stop)
-    # When the vehicle was in HOLD, from the truth thread. Polled from the event loop, it
-    # was seen 0.36 s after the app's own stop_switched event on a loaded CI: the poll was
-    # late, not the vehicle.
-    hold = truth.first(Px4Mode.HOLD, marks["stop"])
-    assert hold is not None
-    marks["hold"] = hold
     assert out.result.exit_reason == "interrupted" and out.exit_code == 130
     assert "SIGINT" in out.result.message
-    events = [
-        (e["name"], round(e["t_s"] - marks["stop"], 3))
-        for e in map(json.loads, (tmp_path / "flight.jsonl").read_text().splitlines())
-        if e["type"] == "event" and e["name"].startswith("stop")
-    ]
-    assert marks["hold"] - marks["stop"] < 1.0 + 0.1, events  # + truth polling
-    p0 = truth.at(marks["stop"])
-    assert truth.max_distance_from(p0, marks["stop"], truth.t[-1]) < 6.0
-    assert truth.speed[-1] < 1.5  # braking in HOLD, not flying on at 3+ m/s
+    t0 = marks["stop"]
+    t, p = np.asarray(truth.t), np.asarray(truth.p)
+    sel = t >= t0
+    p0 = truth.at(t0)
+    u = truth.at(t0 + 0.05)[:2] - truth.at(t0 - 0.05)[:2]
+    u = u / np.hypot(*u)
+    along = (p[sel, :2] - p0[:2]) @ u
+    reversal = float(np.max(np.maximum.accumulate(along) - along))
+    height_loss = float(-p0[2] - np.min(-p[sel, 2]))
+    hold = truth.first(Px4Mode.HOLD, t0)
+    assert hold is not None
+    speed_at_hold = float(np.asarray(truth.speed)[np.searchsorted(t, hold)])
+    print(
+        f"stop at {marks['v']:.2f} m/s: {along.max():.2f} m past, {reversal:.2f} m back, "
+        f"height loss {height_loss:.2f} m, HOLD after {hold - t0:.2f} s at {speed_at_hold:.2f} m/s"
+    )
+    assert marks["v"] >= 4.5
+    assert along.max() <= 3.0
+    assert reversal <= 0.5
+    assert height_loss <= 0.3
+    assert speed_at_hold < 0.35  # at rest when HOLD began (truth, sampled at ~100 Hz)
+    assert hold - t0 < 5.0
+    assert truth.speed[-1] < 0.3
 
 
 class _HangingPlanner:
