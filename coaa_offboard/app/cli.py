@@ -37,13 +37,13 @@ from coaa_offboard.app.executor import (
     Executor,
     ExecutorConfig,
     FlightResult,
-    PlannerLike,
     Progress,
     TeeRecorder,
     make_mission_planner,
 )
 from coaa_offboard.app.flightlog import FlightLog, tick_stats_ms
 from coaa_offboard.app.home import MissionPlacement
+from coaa_offboard.app.protocols import PlannerLike
 from coaa_offboard.errors import ConfigError
 from coaa_offboard.mission import load_mission
 from coaa_offboard.mission.schema import GeoPoint, Mission, VehicleHome

@@ -33,11 +33,13 @@ import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field, replace
 from pathlib import Path
-from typing import TYPE_CHECKING, Any, Literal, Protocol
+from typing import Any, Literal, Protocol
 
 import numpy as np
 
 from coaa_offboard.app.autopilot import Autopilot, Mode, Telemetry
+from coaa_offboard.app.home import HomeUsed
+from coaa_offboard.app.protocols import PlannerLike
 from coaa_offboard.app.setpoints import (
     OffboardSetpoint,
     ShapingParams,
@@ -48,7 +50,6 @@ from coaa_offboard.core.grid import OccupancyGrid
 from coaa_offboard.core.gridspec import GridSpec
 from coaa_offboard.core.planner import (
     CoaaPlanner,
-    PlannerMode,
     PlannerOutput,
     PlanResult,
     ReplanRequest,
@@ -72,9 +73,6 @@ from coaa_offboard.errors import (
     SensorError,
 )
 from coaa_offboard.mission.schema import Mission, VehicleHome
-
-if TYPE_CHECKING:
-    from coaa_offboard.app.home import HomeUsed
 
 _log = logging.getLogger(__name__)
 
@@ -203,26 +201,6 @@ class BridgeScanSource:
         if sample is None:
             return None
         return ScanReading(sample.scan, sample.seq, sample.received_s)
-
-
-class PlannerLike(Protocol):
-    grid: OccupancyGrid
-    mission: list[Waypoint]
-    mission_index: int
-    mode: PlannerMode
-
-    @property
-    def done(self) -> bool: ...
-
-    def step(
-        self,
-        state: VehicleState2D,
-        scan: Scan | None,
-        now_s: float,
-        scan_pose: tuple[float, float, float] | None = None,
-    ) -> PlannerOutput: ...
-
-    def accept_plan(self, plan: PlanResult) -> None: ...
 
 
 class MissionPlacement(Protocol):

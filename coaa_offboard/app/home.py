@@ -24,7 +24,7 @@ from coaa_offboard.mission.geo import geodetic_to_ned, point_in_polygon
 from coaa_offboard.mission.schema import MAX_RANGE_M, GeoPoint, Mission, VehicleHome
 
 if TYPE_CHECKING:
-    from coaa_offboard.app.executor import PlannerLike
+    from coaa_offboard.app.protocols import PlannerLike
 
 
 def _fmt(lat_deg: float, lon_deg: float) -> str:

@@ -13,12 +13,12 @@ from coaa_offboard.app.executor import (
     ExecutorConfig,
     FlightResult,
     NullRecorder,
-    PlannerLike,
     State,
     make_mission_planner,
 )
 from coaa_offboard.app.fakes import FakeAutopilot, FakeClock, FakeScans
 from coaa_offboard.app.home import MissionPlacement
+from coaa_offboard.app.protocols import PlannerLike
 from coaa_offboard.core.planner import VehicleState2D
 from coaa_offboard.mission import parse_mission_yaml
 from coaa_offboard.mission.geo import ned_to_geodetic
