@@ -30,6 +30,11 @@ DEFAULT_STREAM_RATES_HZ: Mapping[str, float] = {
     "BATTERY_STATUS": 0.5,
     "HOME_POSITION": 0.5,
     "PING": 1.0,
+    # PX4: VFR_HUD 4 Hz on the GCS link, 10 on the onboard one; MISSION_CURRENT 1 Hz and
+    # CURRENT_MODE 0.5 Hz on both (tests/data/px4_traces/gcs_protocol.jsonl).
+    "VFR_HUD": 4.0,
+    "MISSION_CURRENT": 1.0,
+    "CURRENT_MODE": 0.5,
 }
 
 

@@ -15,10 +15,13 @@ from dataclasses import dataclass, replace
 from typing import Any
 
 from pymavlink.dialects.v20 import common as mavlink
+from pymavlink.dialects.v20 import development as mavlink_dev
 
 from coaa_offboard.mock.config import MockConfig
 from coaa_offboard.mock.estimator import EstimatorError
+from coaa_offboard.mock.ftp import FtpServer
 from coaa_offboard.mock.geo import GeoPoint, ned_to_geodetic
+from coaa_offboard.mock.mission_protocol import MissionManager
 from coaa_offboard.mock.modes import (
     AutoLimits,
     HoldTask,
@@ -31,7 +34,8 @@ from coaa_offboard.mock.modes import (
     base_mode,
     stored_as_user_intention,
 )
-from coaa_offboard.mock.params import ParamTable, decode_value
+from coaa_offboard.mock.param_protocol import handle_param_message
+from coaa_offboard.mock.params import ParamTable
 from coaa_offboard.mock.trajectory import AutoTrajectory, TrajectoryLimits
 from coaa_offboard.mock.truth import MockVehicle
 from coaa_offboard.sim.vehicle import GRAVITY_M_S2, Setpoint, VehicleParams, VehicleState
@@ -72,14 +76,15 @@ CMD_NAV_TAKEOFF = 22
 CMD_DO_SET_MODE = 176
 CMD_COMPONENT_ARM_DISARM = 400
 CMD_GET_HOME_POSITION = 410
+CMD_GET_MESSAGE_INTERVAL = 510
 CMD_SET_MESSAGE_INTERVAL = 511
 CMD_REQUEST_MESSAGE = 512
 CMD_REQUEST_AUTOPILOT_CAPABILITIES = 520
 ARM_FORCE_MAGIC = 21196
 
-# PX4's AUTOPILOT_VERSION, as recorded, minus MAV_PROTOCOL_CAPABILITY_FTP (0x20): the
-# mock has no MAVLink FTP server and must not invite clients to use one.
-CAPABILITIES = 59647 & ~0x20
+# PX4's AUTOPILOT_VERSION, as recorded; MAV_PROTOCOL_CAPABILITY_FTP (0x20) included: the
+# mock answers MAVLink FTP (``mock/ftp.py``), and MISSION_INT/fence/rally (mission_protocol).
+CAPABILITIES = 59647
 CUSTOM_VERSION = (0, 0, 0, 111, 59, 62, 231, 2)
 
 # The vehicle model's climb gate from the ground under TakeoffTask [s]: the climb-rate
@@ -117,8 +122,27 @@ _STREAM_IDS: dict[str, int] = {
     "BATTERY_STATUS": mavlink.MAVLINK_MSG_ID_BATTERY_STATUS,
     "HOME_POSITION": mavlink.MAVLINK_MSG_ID_HOME_POSITION,
     "PING": mavlink.MAVLINK_MSG_ID_PING,
+    "VFR_HUD": mavlink.MAVLINK_MSG_ID_VFR_HUD,
+    "MISSION_CURRENT": mavlink.MAVLINK_MSG_ID_MISSION_CURRENT,
+    "CURRENT_MODE": mavlink_dev.MAVLINK_MSG_ID_CURRENT_MODE,
 }
 _STREAM_NAMES = {v: k for k, v in _STREAM_IDS.items()}
+# PX4 sends MISSION_CURRENT from its mission manager, not as a stream: GET_MESSAGE_INTERVAL
+# answers -1, SET_MESSAGE_INTERVAL fails, REQUEST_MESSAGE is denied (as for CURRENT_MODE).
+_NOT_PX4_STREAMS = frozenset({"MISSION_CURRENT"})
+_NOT_REQUESTABLE = frozenset({"MISSION_CURRENT", "CURRENT_MODE"})
+# DO_SET_MODE / SET_MODE: the main modes and AUTO sub-modes PX4's commander knows.
+_PX4_MAIN_MODES = frozenset({1, 2, 3, 4, 5, 6, 7, 11})
+_PX4_AUTO_SUB_MODES = frozenset({0, 2, 3, 4, 5, 6, 8, 9, *range(10, 18)})
+_FLAG_CUSTOM, _FLAG_AUTO, _FLAG_MANUAL_INPUT = 1, 4, 64
+# CURRENT_MODE.standard_mode (MAV_STANDARD_MODE) of PX4's modes; the rest are 0.
+_STANDARD_MODE = {
+    Px4Mode.POSCTL: 1,
+    Px4Mode.RTL: 5,
+    Px4Mode.MISSION: 6,
+    Px4Mode.LAND: 7,
+    Px4Mode.TAKEOFF: 8,
+}
 
 
 @dataclass(frozen=True)
@@ -260,6 +284,9 @@ class AutopilotCore:
             name: _Stream(1.0 / rate if rate > 0 else 0.0, t0_s)
             for name, rate in config.stream_rates_hz.items()
         }
+        # The ground-station side: missions, fence and rally points; MAVLink FTP.
+        self.missions = MissionManager(self._send, self.statustext, self.sysid, self.compid)
+        self.ftp = FtpServer(None, self.sysid, self.compid)
 
     # -- ground truth ---------------------------------------------------------------
 
@@ -425,6 +452,9 @@ class AutopilotCore:
     def step(self, now_s: float) -> None:
         """Advance physics and logic to ``now_s`` and emit the streams that are due."""
         self.advance(now_s)
+        self.missions.step(self._t)
+        if self.missions.pop_current_changed(self._t):
+            self._send(self._msg_mission_current())
         self._emit_streams()
 
     def advance(self, now_s: float) -> None:
@@ -714,7 +744,9 @@ class AutopilotCore:
     def receive(self, msg: Any, now_s: float, link: int | None = None) -> None:
         """Handle one decoded MAVLink message that arrived at ``now_s`` on ``link``."""
         name = msg.get_type()
-        if name == "COMMAND_LONG":
+        if name.startswith("MISSION_"):
+            self.missions.handle(msg, now_s, link)
+        elif name == "COMMAND_LONG":
             if self._for_me(msg):
                 params = [
                     msg.param1,
@@ -744,24 +776,18 @@ class AutopilotCore:
         elif name == "TIMESYNC":
             if msg.tc1 == 0:
                 self._send(mavlink.MAVLink_timesync_message(int(self.boot_s * 1e9), msg.ts1), link)
-        elif name == "PARAM_REQUEST_READ":
+        elif name.startswith("PARAM_"):
             if self._for_me(msg):
-                pname = (
-                    msg.param_id if msg.param_index < 0 else self.params.name_at(msg.param_index)
-                )
-                if pname is not None and pname in self.params:
-                    self._send(self._param_value(pname), link)
-        elif name == "PARAM_REQUEST_LIST":
-            if self._for_me(msg):
-                for pname in self.params:
-                    self._send(self._param_value(pname), link)
-        elif name == "PARAM_SET" and self._for_me(msg) and msg.param_id in self.params:
-            pname = msg.param_id
-            wire_type = msg.param_type if msg.param_type else self.params.param_type(pname)
-            value = decode_value(msg.param_value, wire_type)
-            if math.isfinite(value):
-                self.params.set(pname, value)
-            self._send(self._param_value(pname), None)
+                handle_param_message(msg, self.params, self._send, link)
+        elif name == "FILE_TRANSFER_PROTOCOL":
+            for reply in self.ftp.handle(msg):
+                self._send(reply, link)
+        elif name == "SET_MODE" and msg.target_system in (0, self.sysid):
+            # The old SET_MODE: PX4 turns it into DO_SET_MODE for the commander, whose
+            # answer is the only COMMAND_ACK (no immediate one from the MAVLink module).
+            main, sub = (msg.custom_mode >> 16) & 0xFF, (msg.custom_mode >> 24) & 0xFF
+            result = self._commander_set_mode([float(msg.base_mode), float(main), float(sub)])
+            self._ack(CMD_DO_SET_MODE, result, msg, link)
 
     def _for_me(self, msg: Any) -> bool:
         return msg.target_system in (0, self.sysid) and msg.target_component in (0, self.compid)
@@ -810,7 +836,11 @@ class AutopilotCore:
             # Current PX4: the MAVLink module acknowledges at once, the commander answers
             # after it tried the transition.
             self._ack(command, RESULT_ACCEPTED, msg, link)
-            self._ack(command, self._set_mode(p), msg, link)
+            self._ack(command, self._commander_set_mode(p), msg, link)
+        elif command == CMD_GET_MESSAGE_INTERVAL:
+            msg_id = int(p[0] + 0.5) if math.isfinite(p[0]) else -1
+            self._send(self._message_interval(msg_id), link)
+            self._ack(command, RESULT_ACCEPTED, msg, link)
         elif command == CMD_SET_MESSAGE_INTERVAL:
             self._ack(command, self._set_interval(p), msg, link)
         elif command == CMD_REQUEST_MESSAGE:
@@ -819,9 +849,7 @@ class AutopilotCore:
             self._send(self._autopilot_version(), link)
             self._ack(command, RESULT_ACCEPTED, msg, link)
         elif command == CMD_GET_HOME_POSITION:
-            self._ack(command, RESULT_ACCEPTED, msg, link)
-            if self.home is not None:
-                self._send(self._home_position(), link)
+            self._request_message(msg, [float(mavlink.MAVLINK_MSG_ID_HOME_POSITION)], link, command)
         else:
             self._ack(command, RESULT_UNSUPPORTED, msg, link)
 
@@ -853,37 +881,77 @@ class AutopilotCore:
             self._enter_mode(mode, user=True)
         return RESULT_ACCEPTED
 
+    def _commander_set_mode(self, p: list[float]) -> int:
+        """DO_SET_MODE (and SET_MODE) as PX4's commander answers it: a base mode without
+        the custom flag, or a main / AUTO sub mode it does not know, is refused with result
+        1 and a STATUSTEXT; the rest is the mode logic's ``_set_mode``."""
+        base = int(p[0]) if math.isfinite(p[0]) else 0
+        main = int(p[1]) if math.isfinite(p[1]) else -1
+        sub = int(p[2]) if math.isfinite(p[2]) else 0
+        text = None
+        if not base & _FLAG_CUSTOM:
+            if not base & (_FLAG_AUTO | _FLAG_MANUAL_INPUT):
+                text = "Unsupported base mode"
+        elif main not in _PX4_MAIN_MODES:
+            text = "Unsupported main mode"
+        elif main == 4 and sub not in _PX4_AUTO_SUB_MODES:
+            text = "Unsupported auto mode"
+        if text is not None:
+            self.statustext(SEVERITY_CRITICAL, text)
+            return RESULT_TEMPORARILY_REJECTED
+        return self._set_mode(p)
+
+    def _message_interval(self, msg_id: int) -> Any:
+        """MESSAGE_INTERVAL as PX4 answers GET_MESSAGE_INTERVAL: the stream's interval
+        [us], -1 for a message that is not streamed (disabled, unknown, not a stream)."""
+        name = _STREAM_NAMES.get(msg_id)
+        interval_us = -1
+        if name is not None and name not in _NOT_PX4_STREAMS:
+            interval_s = self._streams[name].interval_s
+            interval_us = round(interval_s * 1e6) if interval_s > 0.0 else -1
+        return mavlink.MAVLink_message_interval_message(msg_id & 0xFFFF, interval_us)
+
     def _set_interval(self, p: list[float]) -> int:
-        name = _STREAM_NAMES.get(int(p[0])) if math.isfinite(p[0]) else None
-        if name is None or not math.isfinite(p[1]):
+        """SET_MESSAGE_INTERVAL as PX4: interval < 0 stops the stream, 0 restores its
+        default rate; HEARTBEAT, a message the mock does not stream, or a non-zero param3,
+        param4 or param7 (response target) fail."""
+        name = _STREAM_NAMES.get(int(p[0] + 0.5)) if math.isfinite(p[0]) else None
+        if name is None or name == "HEARTBEAT" or name in _NOT_PX4_STREAMS:
+            return RESULT_FAILED
+        if any(math.isfinite(v) and int(v + 0.5) != 0 for v in (p[2], p[3], p[6])):
             return RESULT_FAILED
         stream = self._streams[name]
-        if p[1] < 0:
+        interval_us = p[1] if math.isfinite(p[1]) else 0.0
+        if interval_us < -1e-5:
             stream.interval_s = 0.0
-        elif p[1] == 0:
+        elif interval_us > 1e-5:
+            stream.interval_s = interval_us * 1e-6
+        else:
             rate = self.config.stream_rates_hz[name]
             stream.interval_s = 1.0 / rate if rate > 0 else 0.0
-        else:
-            stream.interval_s = p[1] * 1e-6
         stream.next_s = self._t
         return RESULT_ACCEPTED
 
-    def _request_message(self, msg: Any, p: list[float], link: int | None) -> None:
-        msg_id = int(p[0]) if math.isfinite(p[0]) else -1
+    def _request_message(
+        self, msg: Any, p: list[float], link: int | None, command: int = CMD_REQUEST_MESSAGE
+    ) -> None:
+        """REQUEST_MESSAGE as PX4: the message first, then ACCEPTED; DENIED (not FAILED)
+        for a message it cannot send now or does not know."""
+        msg_id = round(p[0]) if math.isfinite(p[0]) else -1
+        out: Any = None
         if msg_id == mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION:
-            self._send(self._autopilot_version(), link)
-            self._ack(CMD_REQUEST_MESSAGE, RESULT_ACCEPTED, msg, link)
+            out = self._autopilot_version()
+        elif msg_id == mavlink.MAVLINK_MSG_ID_MESSAGE_INTERVAL:
+            out = self._message_interval(int(p[1] + 0.5) if math.isfinite(p[1]) else -1)
         elif msg_id == mavlink.MAVLINK_MSG_ID_GPS_GLOBAL_ORIGIN:
-            self._ack(CMD_REQUEST_MESSAGE, RESULT_ACCEPTED, msg, link)
-            if self._ready:
-                self._send(self._gps_global_origin(), link)
-        elif msg_id in _STREAM_NAMES:
-            self._ack(CMD_REQUEST_MESSAGE, RESULT_ACCEPTED, msg, link)
-            built = self._build(_STREAM_NAMES[msg_id])
-            if built is not None:
-                self._send(built, link)
-        else:
-            self._ack(CMD_REQUEST_MESSAGE, RESULT_FAILED, msg, link)
+            out = self._gps_global_origin() if self._ready else None
+        elif msg_id in _STREAM_NAMES and _STREAM_NAMES[msg_id] not in _NOT_REQUESTABLE:
+            out = self._build(_STREAM_NAMES[msg_id])
+        if out is None:
+            self._ack(command, RESULT_DENIED, msg, link)
+            return
+        self._send(out, link)
+        self._ack(command, RESULT_ACCEPTED, msg, link)
 
     def _offboard_setpoint(self, msg: Any, now_s: float) -> None:
         frame = msg.coordinate_frame
@@ -1118,6 +1186,29 @@ class AutopilotCore:
         self._ping_seq = (self._ping_seq + 1) & 0xFFFFFFFF
         return mavlink.MAVLink_ping_message(int(self.boot_s * 1e6), seq, 0, 0)
 
+    def _msg_vfr_hud(self) -> Any:
+        if not self._ready:
+            return None
+        m = self._model
+        p, v = m.position_ned_m, m.velocity_ned_m_s
+        geo = ned_to_geodetic(self.config.home, p[0], p[1], p[2])
+        heading = round(math.degrees(m.yaw_rad)) % 360
+        # Throttle [%]: PX4 SITL hovers at about 50 %; 0 disarmed (recorded).
+        throttle = 0
+        if self.armed and not m.on_ground:
+            up = GRAVITY_M_S2 - self._acc_f[2]
+            throttle = max(0, min(100, round(50.0 * up / GRAVITY_M_S2)))
+        speed = math.hypot(v[0], v[1])
+        return mavlink.MAVLink_vfr_hud_message(_NAN, speed, heading, throttle, geo.alt_m, -v[2])
+
+    def _msg_mission_current(self) -> Any:
+        return self.missions.mission_current(self.mode)
+
+    def _msg_current_mode(self) -> Any:
+        custom = self.mode.custom_mode
+        standard = _STANDARD_MODE.get(self.mode, 0)
+        return mavlink_dev.MAVLink_current_mode_message(standard, custom, custom)
+
     def _gps_global_origin(self) -> Any:
         h = self.config.home
         return mavlink.MAVLink_gps_global_origin_message(
@@ -1131,15 +1222,6 @@ class AutopilotCore:
         uid = (0x4D4F434B << 32) | self.sysid  # "MOCK" + sysid: distinct per vehicle
         return mavlink.MAVLink_autopilot_version_message(
             CAPABILITIES, 255, 255, 101854463, 1, CUSTOM_VERSION, CUSTOM_VERSION, [0] * 8, 0, 0, uid
-        )
-
-    def _param_value(self, name: str) -> Any:
-        return mavlink.MAVLink_param_value_message(
-            name.encode("ascii"),
-            self.params.wire_value(name),
-            self.params.param_type(name),
-            len(self.params),
-            self.params.index(name),
         )
 
 

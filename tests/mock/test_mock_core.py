@@ -79,7 +79,9 @@ def test_param_set_changes_takeoff_altitude() -> None:
             1, 1, b"MIS_TAKEOFF_ALT", 6.0, mavlink.MAV_PARAM_TYPE_REAL32
         )
     )
-    assert [(m.param_id, m.param_value) for m in reply] == [("MIS_TAKEOFF_ALT", 6.0)]
+    # PX4 answers on the setter's link, then announces the change on every link (both
+    # recorded traces show the setter receiving PARAM_VALUE twice).
+    assert [(m.param_id, m.param_value) for m in reply] == [("MIS_TAKEOFF_ALT", 6.0)] * 2
     airborne(h)
     h.run_until(h.now + 5.0)
     assert -h.core.state.position_ned_m[2] == pytest.approx(6.0, abs=0.3)
@@ -240,11 +242,13 @@ def test_commands_for_other_systems_are_ignored() -> None:
 
 def test_request_message_and_message_interval() -> None:
     h = make()
+    # PX4 sends the requested message before its ACK, and DENIED for an unknown one
+    # (tests/data/px4_traces/gcs_protocol.jsonl; test_mock_gcs_protocol.py replays it).
     reply = h.send(command(512, 242.0))
-    assert [m.get_type() for m in reply] == ["COMMAND_ACK", "HOME_POSITION"]
+    assert [m.get_type() for m in reply] == ["HOME_POSITION", "COMMAND_ACK"]
     reply = h.send(command(512, 148.0))
     assert [m.get_type() for m in reply] == ["AUTOPILOT_VERSION", "COMMAND_ACK"]
-    assert acks(h.send(command(512, 9999.0))) == [(512, 4)]
+    assert acks(h.send(command(512, 9999.0))) == [(512, 2)]
     assert acks(h.send(command(511, 245.0, 1_000_000.0))) == [(511, 0)]
     start = h.now
     h.run_until(start + 4.0)

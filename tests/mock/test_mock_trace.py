@@ -227,8 +227,9 @@ def test_autopilot_version_matches_px4(replay: Any) -> None:
     _, records, h = replay
     expected = _px4(records, "AUTOPILOT_VERSION")[0]["f"]
     got = h.of_type("AUTOPILOT_VERSION")[0][1]
-    # The mock drops the FTP capability bit (0x20): it has no MAVLink FTP server.
-    assert got.capabilities == expected["capabilities"] & ~0x20
+    # Every bit PX4 claims, FTP (0x20) included: the mock answers MAVLink FTP, missions,
+    # fence and rally points (test_mock_gcs_protocol.py).
+    assert got.capabilities == expected["capabilities"]
     for name in ("flight_sw_version", "middleware_sw_version", "os_sw_version", "board_version"):
         assert getattr(got, name) == expected[name]
     assert list(got.flight_custom_version) == expected["flight_custom_version"]
