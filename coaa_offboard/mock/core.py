@@ -36,6 +36,13 @@ from coaa_offboard.mock.modes import (
 )
 from coaa_offboard.mock.param_protocol import handle_param_message
 from coaa_offboard.mock.params import ParamTable
+from coaa_offboard.mock.streams import (
+    NOT_REQUESTABLE,
+    STREAM_NAMES,
+    Stream,
+    message_interval,
+    set_interval,
+)
 from coaa_offboard.mock.trajectory import AutoTrajectory, TrajectoryLimits
 from coaa_offboard.mock.truth import MockVehicle
 from coaa_offboard.sim.vehicle import GRAVITY_M_S2, Setpoint, VehicleParams, VehicleState
@@ -109,28 +116,6 @@ _IGNORE_YAW, _IGNORE_YAW_RATE = 1024, 2048
 FRAME_LOCAL_NED = 1
 FRAME_BODY_NED = 8
 
-_STREAM_IDS: dict[str, int] = {
-    "HEARTBEAT": mavlink.MAVLINK_MSG_ID_HEARTBEAT,
-    "SYS_STATUS": mavlink.MAVLINK_MSG_ID_SYS_STATUS,
-    "EXTENDED_SYS_STATE": mavlink.MAVLINK_MSG_ID_EXTENDED_SYS_STATE,
-    "GLOBAL_POSITION_INT": mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT,
-    "LOCAL_POSITION_NED": mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED,
-    "ATTITUDE": mavlink.MAVLINK_MSG_ID_ATTITUDE,
-    "ATTITUDE_QUATERNION": mavlink.MAVLINK_MSG_ID_ATTITUDE_QUATERNION,
-    "POSITION_TARGET_LOCAL_NED": mavlink.MAVLINK_MSG_ID_POSITION_TARGET_LOCAL_NED,
-    "GPS_RAW_INT": mavlink.MAVLINK_MSG_ID_GPS_RAW_INT,
-    "BATTERY_STATUS": mavlink.MAVLINK_MSG_ID_BATTERY_STATUS,
-    "HOME_POSITION": mavlink.MAVLINK_MSG_ID_HOME_POSITION,
-    "PING": mavlink.MAVLINK_MSG_ID_PING,
-    "VFR_HUD": mavlink.MAVLINK_MSG_ID_VFR_HUD,
-    "MISSION_CURRENT": mavlink.MAVLINK_MSG_ID_MISSION_CURRENT,
-    "CURRENT_MODE": mavlink_dev.MAVLINK_MSG_ID_CURRENT_MODE,
-}
-_STREAM_NAMES = {v: k for k, v in _STREAM_IDS.items()}
-# PX4 sends MISSION_CURRENT from its mission manager, not as a stream: GET_MESSAGE_INTERVAL
-# answers -1, SET_MESSAGE_INTERVAL fails, REQUEST_MESSAGE is denied (as for CURRENT_MODE).
-_NOT_PX4_STREAMS = frozenset({"MISSION_CURRENT"})
-_NOT_REQUESTABLE = frozenset({"MISSION_CURRENT", "CURRENT_MODE"})
 # DO_SET_MODE / SET_MODE: the main modes and AUTO sub-modes PX4's commander knows.
 _PX4_MAIN_MODES = frozenset({1, 2, 3, 4, 5, 6, 7, 11})
 _PX4_AUTO_SUB_MODES = frozenset({0, 2, 3, 4, 5, 6, 8, 9, *range(10, 18)})
@@ -160,12 +145,6 @@ class StatusText:
     t_s: float
     severity: int
     text: str
-
-
-@dataclass
-class _Stream:
-    interval_s: float  # 0: disabled
-    next_s: float
 
 
 @dataclass
@@ -281,7 +260,7 @@ class AutopilotCore:
         self._att_rates = (0.0, 0.0, 0.0)
 
         self._streams = {
-            name: _Stream(1.0 / rate if rate > 0 else 0.0, t0_s)
+            name: Stream(1.0 / rate if rate > 0 else 0.0, t0_s)
             for name, rate in config.stream_rates_hz.items()
         }
         # The ground-station side: missions, fence and rally points; MAVLink FTP.
@@ -839,10 +818,11 @@ class AutopilotCore:
             self._ack(command, self._commander_set_mode(p), msg, link)
         elif command == CMD_GET_MESSAGE_INTERVAL:
             msg_id = int(p[0] + 0.5) if math.isfinite(p[0]) else -1
-            self._send(self._message_interval(msg_id), link)
+            self._send(message_interval(self._streams, msg_id), link)
             self._ack(command, RESULT_ACCEPTED, msg, link)
         elif command == CMD_SET_MESSAGE_INTERVAL:
-            self._ack(command, self._set_interval(p), msg, link)
+            result = set_interval(self._streams, self.config.stream_rates_hz, p, self._t)
+            self._ack(command, result, msg, link)
         elif command == CMD_REQUEST_MESSAGE:
             self._request_message(msg, p, link)
         elif command == CMD_REQUEST_AUTOPILOT_CAPABILITIES:
@@ -901,37 +881,6 @@ class AutopilotCore:
             return RESULT_TEMPORARILY_REJECTED
         return self._set_mode(p)
 
-    def _message_interval(self, msg_id: int) -> Any:
-        """MESSAGE_INTERVAL as PX4 answers GET_MESSAGE_INTERVAL: the stream's interval
-        [us], -1 for a message that is not streamed (disabled, unknown, not a stream)."""
-        name = _STREAM_NAMES.get(msg_id)
-        interval_us = -1
-        if name is not None and name not in _NOT_PX4_STREAMS:
-            interval_s = self._streams[name].interval_s
-            interval_us = round(interval_s * 1e6) if interval_s > 0.0 else -1
-        return mavlink.MAVLink_message_interval_message(msg_id & 0xFFFF, interval_us)
-
-    def _set_interval(self, p: list[float]) -> int:
-        """SET_MESSAGE_INTERVAL as PX4: interval < 0 stops the stream, 0 restores its
-        default rate; HEARTBEAT, a message the mock does not stream, or a non-zero param3,
-        param4 or param7 (response target) fail."""
-        name = _STREAM_NAMES.get(int(p[0] + 0.5)) if math.isfinite(p[0]) else None
-        if name is None or name == "HEARTBEAT" or name in _NOT_PX4_STREAMS:
-            return RESULT_FAILED
-        if any(math.isfinite(v) and int(v + 0.5) != 0 for v in (p[2], p[3], p[6])):
-            return RESULT_FAILED
-        stream = self._streams[name]
-        interval_us = p[1] if math.isfinite(p[1]) else 0.0
-        if interval_us < -1e-5:
-            stream.interval_s = 0.0
-        elif interval_us > 1e-5:
-            stream.interval_s = interval_us * 1e-6
-        else:
-            rate = self.config.stream_rates_hz[name]
-            stream.interval_s = 1.0 / rate if rate > 0 else 0.0
-        stream.next_s = self._t
-        return RESULT_ACCEPTED
-
     def _request_message(
         self, msg: Any, p: list[float], link: int | None, command: int = CMD_REQUEST_MESSAGE
     ) -> None:
@@ -942,11 +891,12 @@ class AutopilotCore:
         if msg_id == mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION:
             out = self._autopilot_version()
         elif msg_id == mavlink.MAVLINK_MSG_ID_MESSAGE_INTERVAL:
-            out = self._message_interval(int(p[1] + 0.5) if math.isfinite(p[1]) else -1)
+            interval_of = int(p[1] + 0.5) if math.isfinite(p[1]) else -1
+            out = message_interval(self._streams, interval_of)
         elif msg_id == mavlink.MAVLINK_MSG_ID_GPS_GLOBAL_ORIGIN:
             out = self._gps_global_origin() if self._ready else None
-        elif msg_id in _STREAM_NAMES and _STREAM_NAMES[msg_id] not in _NOT_REQUESTABLE:
-            out = self._build(_STREAM_NAMES[msg_id])
+        elif msg_id in STREAM_NAMES and STREAM_NAMES[msg_id] not in NOT_REQUESTABLE:
+            out = self._build(STREAM_NAMES[msg_id])
         if out is None:
             self._ack(command, RESULT_DENIED, msg, link)
             return
