@@ -25,12 +25,14 @@ COAA* loop at a fixed rate (20 Hz default, up to 50):
 from __future__ import annotations
 
 import asyncio
+import collections
 import concurrent.futures
+import contextlib
 import enum
 import logging
 import math
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Coroutine, Sequence
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any, Literal, Protocol
@@ -334,9 +336,14 @@ class ExecutorConfig:
         TAKEOFF ends when the vehicle is within this of the altitude [m] (PX4's TAKEOFF
         stops short and climbs the rest in HOLD).
     rest_speed_m_s
-        At rest: horizontal and vertical speed below this [m/s] ...
+        At rest: estimated horizontal and vertical speed below this [m/s] ...
     rest_radius_m
-        ... within this of the hold point [m] ...
+        ... within this of the rest point [m] ...
+    rest_spread_m
+        ... and every position of the last ``rest_dwell_s`` within this of the first [m]
+        (on SITL, PX4's velocity estimate is off by 0.3-0.5 m/s after a hard stop while
+        its position is not; a LAND begun while PX4's velocity integrator still pushes,
+        braked 1.5-2 s, drifted 1.2-1.4 m, after 7-15 s of braking 0.3-0.7 m) ...
     rest_dwell_s
         ... for this long [s]. A stop and the end of the mission brake to rest with
         position setpoints before switching mode (HOLD started while PX4 still brakes
@@ -371,9 +378,10 @@ class ExecutorConfig:
     warmup_timeout_s: float = 120.0
     allow_unsafe_failsafe: bool = False
     takeoff_tolerance_m: float = 0.3
-    rest_speed_m_s: float = 0.3
-    rest_radius_m: float = 0.5
-    rest_dwell_s: float = 0.5
+    rest_speed_m_s: float = 0.6
+    rest_radius_m: float = 1.0
+    rest_spread_m: float = 0.15
+    rest_dwell_s: float = 2.0
     settle_timeout_s: float = 15.0
     shaping: ShapingParams = field(default_factory=ShapingParams)
 
@@ -585,35 +593,23 @@ class Executor:
 
     async def _fly(self, tg: asyncio.TaskGroup) -> None:
         cfg = self.config
-        self._enter(State.CONNECT)
-        async with self._step_timeout(cfg.connect_timeout_s + 5.0, "connect"):
-            await self.autopilot.connect(cfg.connect_url, cfg.connect_timeout_s)
-        self._tasks.append(tg.create_task(self.autopilot.run_telemetry(), name="telemetry"))
-
-        self._enter(State.PREFLIGHT)
-        warm: asyncio.Future[float] | None = None
-        if cfg.warm_up_jit:  # compiles on the planner thread while the vehicle gets ready
-            warm = asyncio.get_running_loop().run_in_executor(self._planner_pool, self._warm_up)
-        await self._leave_offboard_if_disarmed()
-        healthy_from = self.clock.now()
-        await self.autopilot.wait_healthy(cfg.health_timeout_s)
-        await self._check_failsafe_params()
-        if self.placement is not None:
-            left_s = cfg.health_timeout_s - (self.clock.now() - healthy_from)
-            await self._place_mission(self.placement, max(left_s, 1.0))
-        await self._wait_first_scan()
-        if warm is not None:
-            await self._finish_warm_up(warm)
+        await self._unless_stopped(self._on_the_ground(tg), "the checks on the ground")
 
         self._enter(State.ARM)
         async with self._step_timeout(cfg.arm_timeout_s, "arm"):
             await self.autopilot.set_takeoff_altitude(cfg.altitude_m)
             self._texts_seen = len(self.autopilot.statustexts_since(0))
+            if self._stop_event.is_set():
+                raise Interrupted(f"{self._stop_reason} before arming: nothing armed")
             await self.autopilot.arm()
 
         self._enter(State.TAKEOFF)
         self._start_s = self.clock.now()
         async with self._step_timeout(cfg.takeoff_timeout_s, "take-off"):
+            if self._stop_event.is_set():
+                raise Interrupted(
+                    f"{self._stop_reason} before take-off: armed on the ground, not taking off"
+                )
             await self.autopilot.takeoff()
             await self._wait_takeoff_altitude()
 
@@ -637,6 +633,45 @@ class Executor:
         self._enter(State.END_ACTION)
         await self._end_action(cfg.end_action)
         self._enter(State.DONE)
+
+    async def _on_the_ground(self, tg: asyncio.TaskGroup) -> None:
+        """CONNECT and PREFLIGHT: nothing is armed here."""
+        cfg = self.config
+        self._enter(State.CONNECT)
+        async with self._step_timeout(cfg.connect_timeout_s + 5.0, "connect"):
+            await self.autopilot.connect(cfg.connect_url, cfg.connect_timeout_s)
+        self._tasks.append(tg.create_task(self.autopilot.run_telemetry(), name="telemetry"))
+
+        self._enter(State.PREFLIGHT)
+        warm: asyncio.Future[float] | None = None
+        if cfg.warm_up_jit:  # compiles on the planner thread while the vehicle gets ready
+            warm = asyncio.get_running_loop().run_in_executor(self._planner_pool, self._warm_up)
+        await self._leave_offboard_if_disarmed()
+        healthy_from = self.clock.now()
+        await self.autopilot.wait_healthy(cfg.health_timeout_s)
+        await self._check_failsafe_params()
+        if self.placement is not None:
+            left_s = cfg.health_timeout_s - (self.clock.now() - healthy_from)
+            await self._place_mission(self.placement, max(left_s, 1.0))
+        await self._wait_first_scan()
+        if warm is not None:
+            await self._finish_warm_up(warm)
+
+    async def _unless_stopped(self, coro: Coroutine[Any, Any, None], what: str) -> None:
+        """Run ``coro``; a stop request (SIGINT) meanwhile cancels it and raises
+        :class:`Interrupted`: a Ctrl-C on the ground must not go on to arm."""
+        work = asyncio.create_task(coro, name=what)
+        stop = asyncio.create_task(self._stop_event.wait(), name="stop request")
+        try:
+            await asyncio.wait({work, stop}, return_when=asyncio.FIRST_COMPLETED)
+        finally:
+            stop.cancel()
+        if not work.done():
+            work.cancel()
+            with contextlib.suppress(asyncio.CancelledError):
+                await work
+            raise Interrupted(f"{self._stop_reason} during {what}: nothing armed")
+        work.result()
 
     async def _end_action(self, action: Action) -> None:
         """Brake to rest over the last waypoint with position setpoints, then HOLD (so that
@@ -1037,8 +1072,9 @@ class Executor:
         if tel.updated_s is None or now - tel.updated_s > self.config.link_timeout_s:
             age = math.inf if tel.updated_s is None else now - tel.updated_s
             raise LinkLost(
-                f"no telemetry for {age:.1f} s: MAVLink link lost; PX4's own failsafe "
-                "(offboard loss -> RTL) is in charge"
+                f"no telemetry for {age:.1f} s: MAVLink link lost; once setpoints stop "
+                "reaching PX4, its offboard-loss action (COM_OBL_RC_ACT, checked at PREFLIGHT) "
+                "is in charge"
             )
         if tel.mode is not Mode.OFFBOARD:
             if self.watchdog is not None:
@@ -1087,7 +1123,7 @@ class Executor:
         self._hold_point = (hn, he)
         self._hold_here(tel, why)
         start = self.clock.now()
-        rest_since: float | None = None
+        still: collections.deque[tuple[float, float, float]] = collections.deque()
         while True:
             _, ff_ne = brake.setpoint(
                 np.array(tel.position_ned_m[:2], dtype=np.float64),
@@ -1103,14 +1139,20 @@ class Executor:
             self._check_link_and_mode(tel, now)
             self.recorder.telemetry(now, tel)
             vn, ve, vd = tel.velocity_ned_m_s
-            off_m = math.hypot(tel.position_ned_m[0] - hn, tel.position_ned_m[1] - he)
-            at_rest = (
+            n, e, _ = tel.position_ned_m
+            off_m = math.hypot(n - hn, e - he)
+            slow = (
                 math.hypot(vn, ve) < cfg.rest_speed_m_s
                 and abs(vd) < cfg.rest_speed_m_s
                 and off_m < cfg.rest_radius_m
             )
-            rest_since = (now if rest_since is None else rest_since) if at_rest else None
-            if rest_since is not None and now - rest_since >= cfg.rest_dwell_s:
+            if not slow:
+                still.clear()
+            while still and math.hypot(n - still[0][1], e - still[0][2]) >= cfg.rest_spread_m:
+                still.popleft()  # it moved on: the still spell starts after that sample
+            if slow:
+                still.append((now, n, e))
+            if still and now - still[0][0] >= cfg.rest_dwell_s:
                 self.recorder.event(now, "at_rest", why=why, braked_s=round(now - start, 2))
                 self._send_now(hold_setpoint(hn, he, self._down_m, self._yaw_deg))
                 return True

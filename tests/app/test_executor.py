@@ -169,15 +169,28 @@ def test_stop_request_brakes_to_rest_then_switches_to_hold() -> None:
     assert "SIGINT" in result.message
     assert ap.mode is Mode.HOLD
     assert ap.setpoints[-1][1].hold
-    # HOLD only once at rest (HOLD started while braking swings back on PX4), within 3 s.
-    assert marks["hold_v"] < ex.config.rest_speed_m_s
-    assert marks["hold_t"] - marks["t"] <= 3.0
+    # HOLD only once at rest (HOLD started while braking swings back on PX4): still for
+    # rest_dwell_s after about a second of braking.
+    assert marks["hold_v"] < 0.1
+    assert ex.config.rest_dwell_s <= marks["hold_t"] - marks["t"] <= ex.config.rest_dwell_s + 2.5
     # Braked towards the rest point half a second ahead, not back to the signal point.
     u = marks["v"] / np.hypot(*marks["v"])
     along = float((ap.p[:2] - marks["p"]) @ u)
     assert 0.3 * np.hypot(*marks["v"]) < along < 0.7 * np.hypot(*marks["v"])
     after = [sp for t, sp in ap.setpoints if t >= marks["t"]]
     assert after and all(sp.hold for sp in after)
+
+
+def test_stop_request_on_the_ground_arms_nothing() -> None:
+    async def stop_in_preflight(ex: Executor, ap: FakeAutopilot, clock: FakeClock) -> None:
+        await _until(lambda: ex.state is State.PREFLIGHT)
+        ex.request_stop("SIGINT")
+
+    # No scan ever: PREFLIGHT waits for the first one (15 s) when the stop comes.
+    result, ap, _ = _fly(scans_silent_from_s=0.0, during=stop_in_preflight)
+    assert result.exit_reason == "interrupted"
+    assert "nothing armed" in result.message
+    assert "arm" not in ap.calls and "takeoff" not in ap.calls and not ap.armed
 
 
 def test_mission_end_brakes_to_rest_then_hold_then_land() -> None:
