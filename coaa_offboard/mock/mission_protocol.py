@@ -358,7 +358,8 @@ class MissionManager:
         handler = _HANDLERS.get(msg.get_type())
         if handler is None:
             return False
-        if msg.target_system == self.sysid and msg.target_component in (0, self.compid):
+        # PX4: this system exactly; this component, MAV_COMP_ID_MISSIONPLANNER (190) or all.
+        if msg.target_system == self.sysid and msg.target_component in (0, 190, self.compid):
             handler(self, msg, now_s, link)
         return True
 

@@ -364,6 +364,25 @@ def test_mission_current_sent_when_a_new_mission_starts(replay: Replay) -> None:
         assert mock_t == pytest.approx(px4_t, abs=0.06)
 
 
+def test_mission_requests_are_addressed_as_px4_checks() -> None:
+    """PX4 answers only requests for its own system id (not 0), to component 1, 190
+    (MAV_COMP_ID_MISSIONPLANNER) or 0."""
+    core = AutopilotCore(MockConfig(sysid=PX4_SYSID, onboard=None, gcs=None), t0_s=0.0)
+    answered = []
+    for target in ((PX4_SYSID, 1), (PX4_SYSID, 190), (PX4_SYSID, 0), (0, 1), (7, 1), (3, 2)):
+        core.pop_outgoing()
+        msg = mavlink.MAVLink_mission_request_list_message(*target, 0)
+        msg.pack(mavlink.MAVLink(None, srcSystem=GCS[0], srcComponent=GCS[1]))
+        core.receive(msg, 0.0)
+        replies = [o.msg for o in core.pop_outgoing() if o.msg.get_type() == "MISSION_COUNT"]
+        answered.append(len(replies))
+        if replies:
+            ack = mavlink.MAVLink_mission_ack_message(PX4_SYSID, 1, 0, 0)
+            ack.pack(mavlink.MAVLink(None, srcSystem=GCS[0], srcComponent=GCS[1]))
+            core.receive(ack, 0.0)
+    assert answered == [1, 1, 1, 0, 0, 0]
+
+
 # -- parameters ------------------------------------------------------------------------
 
 
