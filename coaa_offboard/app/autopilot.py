@@ -428,7 +428,8 @@ class MavsdkAutopilot:
         except ActionError as exc:
             await asyncio.sleep(0.2)  # the STATUSTEXT with the reason follows the ACK
             raise ArmingDenied(
-                f"arming denied: {exc.result.name}{self._last_text(since)}"
+                f"arming denied: {exc.result.name}{self._last_text(since)}; "
+                f"{await self._readiness_text()}"
             ) from None
 
     async def takeoff(self) -> None:
