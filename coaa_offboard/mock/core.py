@@ -1155,9 +1155,12 @@ class AutopilotCore:
         return self.missions.mission_current(self.mode)
 
     def _msg_current_mode(self) -> Any:
+        # intended_custom_mode is the commander's user intention: the mode itself, except
+        # during a failsafe (PX4's recorded offboard-loss RTL: RTL intended OFFBOARD).
         custom = self.mode.custom_mode
+        intended = self.mode_after_disarm.custom_mode if self.failsafe_active else custom
         standard = _STANDARD_MODE.get(self.mode, 0)
-        return mavlink_dev.MAVLink_current_mode_message(standard, custom, custom)
+        return mavlink_dev.MAVLink_current_mode_message(standard, custom, intended)
 
     def _gps_global_origin(self) -> Any:
         h = self.config.home

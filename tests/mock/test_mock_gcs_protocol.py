@@ -613,6 +613,54 @@ def test_vfr_hud_mission_current_current_mode_streams(replay: Replay) -> None:
     assert (1, 196608) in modes & px4_modes  # POSCTL, from SET_MODE
 
 
+def test_current_mode_intends_offboard_during_the_offboard_loss_failsafe() -> None:
+    """CURRENT_MODE's intended mode is the user's during a failsafe: in PX4 SITL's recorded
+    MAVSDK flight (flight_protocol_trace.jsonl, the source of tests/data/mock's excerpt) PX4
+    sent (5, RTL, OFFBOARD) after the offboard loss, and (0, HOLD, HOLD) once stopped."""
+    core = AutopilotCore(MockConfig(ready_after_s=1.0, onboard=None, gcs=None), t0_s=0.0)
+    enc = mavlink.MAVLink(None, srcSystem=245, srcComponent=190)
+    nan = float("nan")
+    sent: list[Any] = []
+
+    def cmd(command: int, *p: float) -> None:
+        msg = mavlink.MAVLink_command_long_message(1, 1, command, 0, *p, *[nan] * (7 - len(p)))
+        msg.pack(enc)
+        core.receive(msg, core.t_s)
+
+    def run(seconds: float, setpoints: bool = False) -> None:
+        end = core.t_s + seconds
+        while core.t_s < end - 1e-9:
+            if setpoints:
+                sp = mavlink.MAVLink_set_position_target_local_ned_message(
+                    0, 1, 1, 1, 2503, nan, nan, nan, 1.0, 0.0, 0.0, nan, nan, nan, 0.0, nan
+                )
+                sp.pack(enc)
+                core.receive(sp, core.t_s)
+            core.step(core.t_s + 0.05)
+            sent.extend(o.msg for o in core.pop_outgoing())
+
+    run(1.5)
+    cmd(400, 1.0)
+    cmd(22)
+    run(15.0)
+    run(1.0, setpoints=True)
+    cmd(176, 129.0, 6.0, 0.0)
+    run(3.0, setpoints=True)
+    modes = [
+        (m.standard_mode, m.custom_mode, m.intended_custom_mode)
+        for m in sent
+        if m.get_type() == "CURRENT_MODE"
+    ]
+    assert modes[-1] == (0, 393216, 393216)  # OFFBOARD
+    run(4.0)  # the setpoints stop: failsafe 1.04 s later, RTL
+    modes = [
+        (m.standard_mode, m.custom_mode, m.intended_custom_mode)
+        for m in sent
+        if m.get_type() == "CURRENT_MODE"
+    ]
+    assert modes[-1] == (5, 84148224, 393216)
+
+
 def test_takeoff_with_altitude_keeps_mis_takeoff_alt(replay: Replay) -> None:
     t0, t1 = window("takeoff_disarmed", "land")
     t1 = RECORDS[-1]["t"]
