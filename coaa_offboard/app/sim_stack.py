@@ -22,6 +22,8 @@ from typing import Any
 
 from coaa_offboard.mission.schema import Mission
 from coaa_offboard.mock import LinkConfig, MockAutopilot, MockConfig
+from coaa_offboard.mock.config import PX4_SIH_ESTIMATOR_ERROR
+from coaa_offboard.mock.estimator import EstimatorErrorModel
 from coaa_offboard.mock.geo import GeoPoint
 from coaa_offboard.px4_safety import RECOMMENDED_PX4_PARAMS
 from coaa_offboard.sim.clearance import ClearanceTally, Truth, TruthWatcher
@@ -85,6 +87,10 @@ class SimStack:
     zenoh_config
         The user's Zenoh JSON5 config for the sim's session; default a loopback peer
         listening on a free port (:attr:`zenoh_endpoint`).
+    estimator_error
+        The mock's position-estimate error (seeded with ``seed``): PX4 SITL's, fitted, by
+        default; None for an estimate equal to the truth. Clearance is always measured on
+        the truth.
     """
 
     def __init__(
@@ -98,6 +104,7 @@ class SimStack:
         mock_params: dict[str, float] | None = None,
         seed: int = 0,
         zenoh_config: Path | None = None,
+        estimator_error: EstimatorErrorModel | None = PX4_SIH_ESTIMATOR_ERROR,
     ) -> None:
         self.mission = mission
         self.zenoh_config = zenoh_config
@@ -125,6 +132,7 @@ class SimStack:
         self.sensor = sensor or RangefinderParams(range_max_m=mission.planner.r_obs_m)
         self._mock_params = {**RECOMMENDED_PX4_PARAMS, **(mock_params or {})}
         self._seed = seed
+        self._estimator_error = estimator_error
         self.mock: MockAutopilot | None = None
         self.node: RangefinderNode | None = None
         self._session: Any = None
@@ -147,6 +155,7 @@ class SimStack:
             ready_after_s=self._ready_after_s,
             params=self._mock_params,
             seed=self._seed,
+            estimator_error=self._estimator_error,
         )
         try:
             self.mock = MockAutopilot(config).start()

@@ -304,6 +304,14 @@ class AutopilotCore:
         b = self._est_error.bias_m
         return (b[0], b[1], b[2])
 
+    @property
+    def estimate_velocity_error_ned_m_s(self) -> tuple[float, float, float]:
+        """Estimate minus truth of the velocity [m/s]."""
+        if self._est_error is None:
+            return (0.0, 0.0, 0.0)
+        b = self._est_error.bias_m_s
+        return (b[0], b[1], b[2])
+
     def _estimated_state(self) -> VehicleState:
         """The truth as PX4 sees it: position and velocity plus the estimate's bias."""
         s = self._state

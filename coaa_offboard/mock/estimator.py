@@ -15,10 +15,11 @@ Model, per axis (north, east: the horizontal parameters; down: the vertical ones
 * an offset ``o``: a first-order Gauss-Markov process of ``offset_sigma_m`` that changes
   over minutes (``offset_tau_s``), the part of the error that stays for a whole flight;
 * the bias ``b = w + o``; what goes on the wire: position ``truth + b + n`` (white noise
-  ``n`` of ``noise_m``), velocity ``truth + b_v``.
+  ``n`` of ``noise_m``), velocity ``truth + dw/dt`` (``b_v - w / position_tau_s``: the
+  reported velocity stays the derivative of the reported position, as an EKF's does).
 
 The mock's controller acts on the estimate: the position setpoints handed to the vehicle
-model are shifted by ``-b`` and the velocity setpoints by ``-b_v``.
+model are shifted by ``-b`` and the velocity setpoints by ``-dw/dt``.
 """
 
 from __future__ import annotations
@@ -84,24 +85,24 @@ class EstimatorErrorModel:
 
     The defaults are fitted to four PX4 SITL (SIH, EKF2, 02e73e3b6f) flights recorded for
     tests/data/px4_traces/ (estimate minus SIH truth in the air, per horizontal axis: std
-    0.05-0.18 m within a flight around a per-flight mean of up to 0.38 m, 1/e time 2-5 s,
-    velocity error std 0.10-0.29 m/s; vertical: std 0.06-0.35 m, from 1.13 m above to
-    0.94 m below the truth, 1/e time 1-7 s). ``tests/mock/test_mock_modes_px4.py`` compares
-    the statistics.
+    0.05-0.18 m within a flight around a per-flight mean of up to 0.38 m, 1/e time 2-5 s;
+    in HOLD the velocity error's std 0.09-0.28 m/s, 1/e time 1.3-5 s; vertical: std
+    0.06-0.35 m, from 1.13 m above to 0.94 m below the truth, 1/e time 1-7 s).
+    ``tests/mock/test_mock_modes_px4.py`` compares the statistics.
     """
 
     horizontal: AxisErrorModel = AxisErrorModel(
-        velocity_sigma_m_s=0.155,
-        velocity_tau_s=0.3,
-        position_tau_s=3.0,
-        offset_sigma_m=0.2,
+        velocity_sigma_m_s=0.24,
+        velocity_tau_s=1.5,
+        position_tau_s=1.0,
+        offset_sigma_m=0.17,
         offset_tau_s=120.0,
         noise_m=0.02,
     )
     vertical: AxisErrorModel = AxisErrorModel(
-        velocity_sigma_m_s=0.13,
-        velocity_tau_s=1.0,
-        position_tau_s=6.0,
+        velocity_sigma_m_s=0.15,
+        velocity_tau_s=1.5,
+        position_tau_s=4.0,
         offset_sigma_m=0.25,
         offset_tau_s=120.0,
         noise_m=0.03,
@@ -128,7 +129,11 @@ class EstimatorError:
         self._wander_m = [float(self._rng.normal(0.0, a.wander_sigma_m)) for a in axes]
         self._offset_m = [float(self._rng.normal(0.0, a.offset_sigma_m)) for a in axes]
         self.bias_m = [w + o for w, o in zip(self._wander_m, self._offset_m, strict=True)]
-        self.bias_m_s = [float(self._rng.normal(0.0, a.velocity_sigma_m_s)) for a in axes]
+        self._bv = [float(self._rng.normal(0.0, a.velocity_sigma_m_s)) for a in axes]
+        self.bias_m_s = [
+            bv - w / a.position_tau_s
+            for bv, w, a in zip(self._bv, self._wander_m, axes, strict=True)
+        ]
         self._buffer = self._rng.standard_normal(4096 * 3)
         self._next = 0
 
@@ -147,10 +152,12 @@ class EstimatorError:
         for i, axis in enumerate(self._axes):
             decay = math.exp(-dt_s / axis.velocity_tau_s)
             spread = axis.velocity_sigma_m_s * math.sqrt(1.0 - decay * decay)
-            self.bias_m_s[i] = self.bias_m_s[i] * decay + spread * self._gauss()
+            self._bv[i] = self._bv[i] * decay + spread * self._gauss()
             w = self._wander_m[i]
-            w += (self.bias_m_s[i] - w / axis.position_tau_s) * dt_s
+            rate = self._bv[i] - w / axis.position_tau_s
+            w += rate * dt_s
             self._wander_m[i] = w
+            self.bias_m_s[i] = rate
             decay = math.exp(-dt_s / axis.offset_tau_s)
             spread = axis.offset_sigma_m * math.sqrt(1.0 - decay * decay)
             self._offset_m[i] = self._offset_m[i] * decay + spread * self._gauss()

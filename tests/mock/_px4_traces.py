@@ -217,8 +217,9 @@ class MockFlight:
         """The estimate as LOCAL_POSITION_NED would carry it (without its noise)."""
         s = self.core.state
         b = self.core.estimate_error_ned_m
+        bv = self.core.estimate_velocity_error_ned_m_s
         return [float(s.position_ned_m[i]) + b[i] for i in range(3)] + [
-            float(v) for v in s.velocity_ned_m_s
+            float(s.velocity_ned_m_s[i]) + bv[i] for i in range(3)
         ]
 
     def run(self, seconds: float) -> None:

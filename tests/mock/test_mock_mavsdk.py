@@ -97,6 +97,9 @@ async def take_off(flight: Flight) -> None:
     await flight.action.takeoff()
     await wait_mode(flight, FlightMode.HOLD, 25.0)
     assert flight.px4.in_air and await flight.telemetry.in_air()
+    # As PX4, TAKEOFF hands over to HOLD NAV_MC_ALT_RAD (0.8 m) low; HOLD climbs the rest.
+    alt = await flight.action.get_takeoff_altitude()
+    await wait_true(lambda: flight.px4.altitude_m > alt - 0.2, 10.0)
 
 
 async def start_offboard(flight: Flight, north_m_s: float) -> None:
@@ -174,7 +177,11 @@ def test_link_loss_in_offboard_triggers_rtl_failsafe() -> None:
             assert text.severity == 2
             # When the link is back MAVSDK sees RTL; its offboard stream has given up.
             await wait_mode(f, FlightMode.RETURN_TO_LAUNCH, 4.0)
-            await wait_true(lambda: f.px4.altitude_m > 5.0, 5.0)
+            # Over home PX4 returns at the current altitude (RTL_CONE_ANG: 2 x distance).
+            rtl = next(s.text for s in f.px4.statustexts if s.text.startswith("RTL: start"))
+            assert rtl.endswith("(2 m above destination)") or rtl.endswith(
+                "(3 m above destination)"
+            ), rtl
             await f.offboard.stop()
             await wait_mode(f, FlightMode.HOLD, 3.0)
             assert f.px4.mode is Px4Mode.HOLD and not f.px4.failsafe_active

@@ -305,9 +305,10 @@ def test_rtl_return_altitude_rule() -> None:
 
 def _error_stats(records: list[dict[str, Any]]) -> dict[str, float]:
     rows = [r for r in samples(records) if r["arm"] == 2 and r["tru"][2] < -0.3]
-    d = np.array([np.array(r["est"][:3]) - np.array(r["tru"][:3]) for r in rows])
+    d = np.array([np.array(r["est"][:6]) - np.array(r["tru"][:6]) for r in rows])
     h = np.hypot(d[:, 0], d[:, 1])
     return {
+        "v_std": float(np.mean([d[:, 3].std(), d[:, 4].std()])),
         "h_mean": float(h.mean()),
         "h_p95": float(np.percentile(h, 95)),
         "h_max": float(h.max()),
@@ -317,8 +318,9 @@ def _error_stats(records: list[dict[str, Any]]) -> dict[str, float]:
 
 def test_estimate_error_statistics_match_px4() -> None:
     """PX4 (EKF2 on SIH), in the air, estimate minus SIH truth over the four recorded
-    flights: horizontal mean 0.24-0.40 m, 95th percentile 0.47-0.58 m, max 0.48-0.61 m;
-    vertical |error| 95th percentile 0.4-1.0 m. The mock with its default estimator error
+    flights: horizontal mean 0.28-0.38 m, 95th percentile 0.47-0.63 m, max 0.48-0.69 m;
+    vertical |error| 95th percentile 0.39-0.95 m; horizontal velocity error std 0.1-0.25
+    m/s. The mock with its default estimator error
     over four seeds lands in the same ranges (widened by the stated margins); its truth is
     the true state, the messages carry the estimate."""
     px4 = [_error_stats(load(t)) for t in ("takeoff_land", "hold_swing", "rtl_6m", "rtl_10m")]
@@ -339,7 +341,7 @@ def test_estimate_error_statistics_match_px4() -> None:
         flight.fly_velocity(-3.0, 0.0, 10.0)
         flight.position_hold(20.0)
         mock.append(_error_stats(flight.records))
-    for key, margin in (("h_mean", 0.1), ("h_p95", 0.15), ("z_abs_p95", 0.3)):
+    for key, margin in (("h_mean", 0.1), ("h_p95", 0.15), ("z_abs_p95", 0.3), ("v_std", 0.05)):
         lo = min(s[key] for s in px4) - margin
         hi = max(s[key] for s in px4) + margin
         values = [s[key] for s in mock]
