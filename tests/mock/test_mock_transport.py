@@ -14,6 +14,7 @@ from pymavlink.dialects.v20 import common as mavlink
 
 from coaa_offboard.mock import Fault, FaultKind, LinkConfig, MockAutopilot, MockConfig, Px4Mode
 from coaa_offboard.mock.cli import build_parser, config_from_args
+from coaa_offboard.px4_safety import RECOMMENDED_PX4_PARAMS
 
 pytestmark = pytest.mark.timeout(60)
 
@@ -206,7 +207,10 @@ def test_cli_options_build_the_config() -> None:
     assert config.gcs is None and config.ready_after_s == 1.5
     assert config.stream_rates_hz["ATTITUDE"] == 100.0
     assert config.stream_rates_hz["HEARTBEAT"] == 1.0
-    assert config.params == {"MIS_TAKEOFF_ALT": 5.0}
+    # The failsafe set coaa-fly expects, then --param on top.
+    assert config.params == {**RECOMMENDED_PX4_PARAMS, "MIS_TAKEOFF_ALT": 5.0}
+    stock = config_from_args(build_parser().parse_args(["--px4-defaults", "--param", "X=1"]))
+    assert stock.params == {"X": 1.0}
     assert config.faults == (
         Fault(FaultKind.LINK_LOSS, "3", 20.0),
         Fault(FaultKind.ARMING_DENIED, "1", 0.0),
