@@ -1,0 +1,415 @@
+"""PX4's commander and navigator as the mock flies them: arming, the mode transitions,
+the failsafes, the land detector, and the setpoint each mode hands the vehicle model.
+
+:class:`Px4Commander` is the part of :class:`~coaa_offboard.mock.core.AutopilotCore` that
+decides *what the vehicle does* (``core.py`` keeps the MAVLink side: messages in, commands,
+streams out). It is a mixin: the core owns the state it reads and writes (declared below)
+and gives it the few outputs it needs (``statustext``, ``_ack``, ``_send``). The behaviour
+is PX4's as recorded (tests/data/px4_traces/, tests/mock/test_mock_modes_px4.py): the
+commander's user intention after disarming, the flight tasks of ``modes.py`` on PX4's
+trajectory, RTL's return altitude, the estimate's error the controller acts on.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, replace
+from typing import Any
+
+from pymavlink.dialects.v20 import common as mavlink
+
+from coaa_offboard.mock.config import MockConfig
+from coaa_offboard.mock.estimator import EstimatorError
+from coaa_offboard.mock.geo import GeoPoint, ned_to_geodetic
+from coaa_offboard.mock.modes import (
+    AutoLimits,
+    HoldTask,
+    LandedState,
+    LandTask,
+    MavState,
+    Px4Mode,
+    RtlTask,
+    TakeoffTask,
+    stored_as_user_intention,
+)
+from coaa_offboard.mock.params import ParamTable
+from coaa_offboard.mock.trajectory import AutoTrajectory, TrajectoryLimits
+from coaa_offboard.mock.truth import MockVehicle
+from coaa_offboard.sim.vehicle import Setpoint, VehicleState
+
+RESULT_ACCEPTED = mavlink.MAV_RESULT_ACCEPTED
+RESULT_TEMPORARILY_REJECTED = mavlink.MAV_RESULT_TEMPORARILY_REJECTED
+SEVERITY_CRITICAL = mavlink.MAV_SEVERITY_CRITICAL
+SEVERITY_WARNING = mavlink.MAV_SEVERITY_WARNING
+SEVERITY_INFO = mavlink.MAV_SEVERITY_INFO
+CMD_COMPONENT_ARM_DISARM = mavlink.MAV_CMD_COMPONENT_ARM_DISARM
+
+# Land detector and failsafe timing.
+# On the ground this long after flying -> "Landing detected". PX4 SITL (SIH): 1.8, 2.8,
+# 3.5, 4.2 and 8.7 s from touchdown by the ground truth to the text in five recorded
+# landings (tests/data/px4_traces/), its land detector's hysteresis on an estimate that
+# still reads 0.1-0.4 m above the ground and settles.
+LAND_DETECT_S = 3.0
+TAKEOFF_DETECT_ALT_M = 0.05
+OFFBOARD_LOSS_DETECT_S = 0.04  # PX4: failsafe 1.04 s after the last setpoint (T = 1.0 s)
+
+
+@dataclass
+class _OffboardSetpoint:
+    setpoint: Setpoint
+    type_mask: int
+    t_s: float
+
+
+class Px4Commander:
+    """Commander + navigator of :class:`~coaa_offboard.mock.core.AutopilotCore` (a mixin)."""
+
+    # State owned by AutopilotCore.__init__.
+    config: MockConfig
+    params: ParamTable
+    mode: Px4Mode
+    mode_after_disarm: Px4Mode
+    armed: bool
+    failsafe_active: bool
+    in_air: bool
+    home: GeoPoint | None
+    arming_denied: bool
+    offboard_rejected: bool
+    position_lost: bool
+    battery_remaining: float
+    _task: HoldTask | TakeoffTask | LandTask | RtlTask
+    _offboard: _OffboardSetpoint | None
+    _est_error: EstimatorError | None
+    _model: MockVehicle
+    _t: float
+    _arm_t: float | None
+    _took_off_since_arm: bool
+    _ground_since: float | None
+    _landed_t: float | None
+    _logging: bool
+    _ready: bool
+    _home_ned: tuple[float, float, float]
+    _battery_warned: int
+    _acc_f: list[float]
+
+    # Given by AutopilotCore.
+    @property
+    def boot_s(self) -> float:
+        raise NotImplementedError
+
+    @property
+    def _state(self) -> VehicleState:
+        raise NotImplementedError
+
+    def _keep_snapshot(self) -> None:
+        raise NotImplementedError
+
+    def statustext(self, severity: int, text: str) -> None:
+        raise NotImplementedError
+
+    def _send(self, msg: Any, link: int | None = None) -> None:
+        raise NotImplementedError
+
+    def _ack(self, command: int, result: int, msg: Any, link: int | None) -> None:
+        raise NotImplementedError
+
+    def offboard_available(self, now_s: float | None = None) -> bool:
+        raise NotImplementedError
+
+    def _home_position(self) -> Any:
+        raise NotImplementedError
+
+    def _gps_global_origin(self) -> Any:
+        raise NotImplementedError
+
+    # Commander and navigator.
+    @property
+    def estimate_error_ned_m(self) -> tuple[float, float, float]:
+        """Estimate minus truth of the position, without the white noise [m]."""
+        if self._est_error is None:
+            return (0.0, 0.0, 0.0)
+        b = self._est_error.bias_m
+        return (b[0], b[1], b[2])
+
+    @property
+    def estimate_velocity_error_ned_m_s(self) -> tuple[float, float, float]:
+        """Estimate minus truth of the velocity [m/s]."""
+        if self._est_error is None:
+            return (0.0, 0.0, 0.0)
+        b = self._est_error.bias_m_s
+        return (b[0], b[1], b[2])
+
+    def _estimated_state(self) -> VehicleState:
+        """The truth as PX4 sees it: position and velocity plus the estimate's bias."""
+        s = self._state
+        if self._est_error is None:
+            return s
+        b, bv = self._est_error.bias_m, self._est_error.bias_m_s
+        return VehicleState(
+            t_s=s.t_s,
+            position_ned_m=s.position_ned_m + b,
+            velocity_ned_m_s=s.velocity_ned_m_s + bv,
+            acceleration_ned_m_s2=s.acceleration_ned_m_s2,
+            yaw_rad=s.yaw_rad,
+            on_ground=s.on_ground,
+            armed=s.armed,
+        )
+
+    @property
+    def landed_state(self) -> LandedState:
+        if not self.in_air:
+            return LandedState.ON_GROUND
+        if self.mode is Px4Mode.TAKEOFF:
+            return LandedState.TAKEOFF
+        if self.mode is Px4Mode.LAND or (isinstance(self._task, RtlTask) and self._task.landing):
+            return LandedState.LANDING
+        return LandedState.IN_AIR
+
+    @property
+    def system_status(self) -> MavState:
+        if self.armed:
+            return MavState.CRITICAL if self.failsafe_active else MavState.ACTIVE
+        return MavState.STANDBY if self._prearm_ok() else MavState.UNINIT
+
+    def pilot_override(self, mode: Px4Mode = Px4Mode.POSCTL) -> None:
+        """The pilot moves the sticks (RC override): the vehicle leaves the current mode."""
+        if mode not in (Px4Mode.POSCTL, Px4Mode.HOLD):
+            raise ValueError(f"pilot override switches to POSCTL or HOLD, not {mode.name}")
+        self.statustext(SEVERITY_INFO, "Pilot took over using sticks")
+        self.failsafe_active = False
+        self._enter_mode(mode, user=True)
+
+    def set_position_lost(self, lost: bool) -> None:
+        """Lose (or regain) the position estimate."""
+        if lost == self.position_lost:
+            return
+        self.position_lost = lost
+        if lost and self.armed and self.in_air and self.mode is not Px4Mode.LAND:
+            self.statustext(SEVERITY_CRITICAL, "Failsafe activated")
+            self.failsafe_active = True
+            self._enter_mode(Px4Mode.LAND)
+
+    def set_battery_remaining(self, fraction: float) -> None:
+        """Set the battery's state of charge (0-1), warning and landing like PX4."""
+        if not 0.0 <= fraction <= 1.0:
+            raise ValueError(f"battery fraction must be in [0, 1], got {fraction}")
+        self.battery_remaining = fraction
+        level = 0
+        if fraction <= self.params["BAT_EMERGEN_THR"]:
+            level = 3
+        elif fraction <= self.params["BAT_CRIT_THR"]:
+            level = 2
+        elif fraction <= self.params["BAT_LOW_THR"]:
+            level = 1
+        if level > self._battery_warned:
+            if level == 1:
+                self.statustext(SEVERITY_WARNING, "Low battery level! Return advised")
+            elif level == 2:
+                self.statustext(SEVERITY_CRITICAL, "Critical battery level! Land now")
+            else:
+                self.statustext(SEVERITY_CRITICAL, "Dangerous battery level! Landing immediately")
+                if self.armed and self.in_air:
+                    self.failsafe_active = True
+                    self._enter_mode(Px4Mode.LAND)
+        self._battery_warned = level
+
+    def _limits(self) -> AutoLimits:
+        p = self.params
+        return AutoLimits(
+            takeoff_alt_m=p["MIS_TAKEOFF_ALT"],
+            takeoff_speed_m_s=p["MPC_TKO_SPEED"],
+            takeoff_ramp_s=p["MPC_TKO_RAMP_T"],
+            spoolup_s=p["COM_SPOOLUP_TIME"],
+            land_speed_m_s=p["MPC_LAND_SPEED"],
+            descent_max_m_s=p["MPC_Z_VEL_MAX_DN"],
+            land_alt1_m=p["MPC_LAND_ALT1"],
+            land_alt2_m=p["MPC_LAND_ALT2"],
+            land_alt3_m=p["MPC_LAND_ALT3"],
+            land_crawl_m_s=p["MPC_LAND_CRWL"],
+            return_alt_m=p["RTL_RETURN_ALT"],
+            descend_alt_m=p["RTL_DESCEND_ALT"],
+            cone_angle_deg=p["RTL_CONE_ANG"],
+            rtl_min_dist_m=p["RTL_MIN_DIST"],
+            cruise_m_s=p["MPC_XY_CRUISE"],
+            acceptance_radius_m=p["NAV_ACC_RAD"],
+            alt_acceptance_m=p["NAV_MC_ALT_RAD"],
+            trajectory=TrajectoryLimits(
+                jerk_m_s3=p["MPC_JERK_AUTO"],
+                accel_xy_m_s2=p["MPC_ACC_HOR"],
+                speed_xy_m_s=p["MPC_XY_VEL_MAX"],
+                cruise_m_s=p["MPC_XY_CRUISE"],
+                accel_up_m_s2=p["MPC_ACC_UP_MAX"],
+                accel_down_m_s2=p["MPC_ACC_DOWN_MAX"],
+                speed_up_m_s=p["MPC_Z_V_AUTO_UP"],
+                speed_down_m_s=p["MPC_Z_V_AUTO_DN"],
+                xy_error_max_m=p["MPC_XY_ERR_MAX"],
+            ),
+        )
+
+    def _current_setpoint(self) -> Setpoint:
+        """What the position controller flies now, in the estimate's frame."""
+        if self.mode is Px4Mode.OFFBOARD:
+            if self._offboard is None:
+                return Setpoint.hold()
+            return self._offboard.setpoint
+        return self._task.setpoint(self._estimated_state(), self._limits())
+
+    def _to_truth_frame(self, sp: Setpoint) -> Setpoint:
+        """The setpoint shifted by the estimate's error: PX4 controls its estimate, so the
+        true vehicle follows the setpoint minus the error."""
+        assert self._est_error is not None
+        b, bv = self._est_error.bias_m, self._est_error.bias_m_s
+        pos, vel = sp.position_ned_m, sp.velocity_ned_m_s
+        if pos is None and vel is None:
+            return sp
+        return replace(
+            sp,
+            position_ned_m=None if pos is None else (pos[0] - b[0], pos[1] - b[1], pos[2] - b[2]),
+            velocity_ned_m_s=(
+                None if vel is None else (vel[0] - bv[0], vel[1] - bv[1], vel[2] - bv[2])
+            ),
+        )
+
+    def _update_logic(self) -> None:
+        now = self._t
+        if not self._ready and self.boot_s >= self.config.ready_after_s:
+            self._ready = True
+            self._set_home()
+            self._send(self._gps_global_origin())
+        self._land_detector(now)
+        if not self.armed:
+            return
+        # Offboard loss (COM_OF_LOSS_T, then NAV_RCL_ACT = 2: return).
+        if self.mode is Px4Mode.OFFBOARD and self._offboard is not None:
+            age = now - self._offboard.t_s
+            if age > self.params["COM_OF_LOSS_T"] + OFFBOARD_LOSS_DETECT_S:
+                self.statustext(SEVERITY_CRITICAL, "Failsafe activated")
+                self.failsafe_active = True
+                self._enter_mode(Px4Mode.LAND if self.position_lost else Px4Mode.RTL)
+        if (
+            isinstance(self._task, TakeoffTask)
+            and self.mode is Px4Mode.TAKEOFF
+            and self._task.done(self._state, self._limits())
+        ):
+            self._enter_mode(
+                Px4Mode.HOLD,
+                hold_ned_m=self._task.target_ned_m,
+                trajectory=self._task.trajectory,
+            )
+        # Auto-disarm.
+        if (
+            not self._took_off_since_arm
+            and self._arm_t is not None
+            and now - self._arm_t > self.params["COM_DISARM_PRFLT"] > 0.0
+        ):
+            self._disarm("Disarmed by auto preflight disarming")
+        elif (
+            self._took_off_since_arm
+            and self._landed_t is not None
+            and not self.in_air
+            and now - self._landed_t > self.params["COM_DISARM_LAND"] > 0.0
+        ):
+            self._disarm("Disarmed by landing")
+
+    def _land_detector(self, now: float) -> None:
+        m = self._model
+        if not self.in_air:
+            if self.armed and not m.on_ground and -m.position_ned_m[2] > TAKEOFF_DETECT_ALT_M:
+                self.in_air = True
+                self._ground_since = None
+                self._landed_t = None
+                if self.armed:
+                    self._took_off_since_arm = True
+                self.statustext(SEVERITY_INFO, "Takeoff detected")
+            return
+        if m.on_ground:
+            if self._ground_since is None:
+                self._ground_since = now
+            elif now - self._ground_since >= LAND_DETECT_S:
+                self.in_air = False
+                self._landed_t = now
+                self.statustext(SEVERITY_INFO, "Landing detected")
+        else:
+            self._ground_since = None
+
+    def _enter_mode(
+        self,
+        mode: Px4Mode,
+        hold_ned_m: tuple[float, float, float] | None = None,
+        trajectory: AutoTrajectory | None = None,
+        user: bool = False,
+        takeoff_alt_m: float | None = None,
+    ) -> None:
+        """Switch the flight task; ``user``: a mode the user asked for (the commander's
+        user intention, kept for after disarming unless :func:`stored_as_user_intention`
+        says no); failsafes pass False."""
+        self.mode = mode
+        if user and stored_as_user_intention(mode):
+            self.mode_after_disarm = mode
+        s = self._estimated_state()
+        limits = self._limits()
+        accel = (self._acc_f[0], self._acc_f[1], self._acc_f[2])
+        if mode is Px4Mode.TAKEOFF:
+            self._task = TakeoffTask(s, limits, self._home_ned[2], takeoff_alt_m)
+        elif mode is Px4Mode.LAND:
+            self._task = LandTask(s, limits, accel)
+        elif mode is Px4Mode.RTL:
+            self._task = RtlTask(s, limits, self._home_ned)
+            return_alt_amsl = self.config.home.alt_m - self._task.return_down_m
+            above = return_alt_amsl - self._home_alt_m()
+            self.statustext(
+                SEVERITY_INFO,
+                f"RTL: start return at {round(return_alt_amsl)} m "
+                f"({round(above)} m above destination)",
+            )
+        else:
+            self._task = HoldTask(s, limits, accel, hold_ned_m, trajectory)
+
+    def _home_alt_m(self) -> float:
+        return self.home.alt_m if self.home is not None else self.config.home.alt_m
+
+    def _prearm_ok(self) -> bool:
+        if not self._ready or self.position_lost:
+            return False
+        return not (self.mode is Px4Mode.OFFBOARD and not self.offboard_available())
+
+    def _arm(self, msg: Any, link: int | None, force: bool) -> None:
+        if self.armed:
+            self._ack(CMD_COMPONENT_ARM_DISARM, RESULT_ACCEPTED, msg, link)
+            return
+        if not force and (self.arming_denied or not self._prearm_ok()):
+            self._ack(CMD_COMPONENT_ARM_DISARM, RESULT_TEMPORARILY_REJECTED, msg, link)
+            self.statustext(
+                SEVERITY_CRITICAL, "Arming denied: Resolve system health failures first"
+            )
+            return
+        self.armed = True
+        self._keep_snapshot()
+        self._model.set_armed(True)
+        self._arm_t = self._t
+        self._took_off_since_arm = False
+        self._landed_t = None
+        self.failsafe_active = False
+        self._set_home()
+        self._ack(CMD_COMPONENT_ARM_DISARM, RESULT_ACCEPTED, msg, link)
+        self.statustext(SEVERITY_INFO, "Armed by external command")
+        if self.mode is not Px4Mode.OFFBOARD:
+            self._enter_mode(self.mode)
+
+    def _disarm(self, reason: str) -> None:
+        self.armed = False
+        self._keep_snapshot()
+        self._model.set_armed(False)
+        self._arm_t = None
+        self.failsafe_active = False
+        self._logging = False  # PX4 stops logging at disarm (SYS_STATUS bit 0x1000000)
+        self.statustext(SEVERITY_INFO, reason)
+        # PX4's commander returns to the user intention (UserModeIntention::onDisarm): after
+        # OFFBOARD then LAND, that is OFFBOARD, where arming fails without a setpoint stream.
+        if self.mode is not self.mode_after_disarm:
+            self._enter_mode(self.mode_after_disarm)
+
+    def _set_home(self) -> None:
+        p = self._estimated_state().position_ned_m
+        self._home_ned = (float(p[0]), float(p[1]), float(p[2]))
+        self.home = ned_to_geodetic(self.config.home, *self._home_ned)
+        self._send(self._home_position())
