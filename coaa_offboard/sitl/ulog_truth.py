@@ -267,17 +267,23 @@ def flight_truth(
     }
 
 
+HOLD_AFTER_REST_S = 3.0
+"""How long after coming to rest still belongs to the stop [s] (a swing back shows there)."""
+
+
 def stop_report(track: Track, t_signal_s: float, window_s: float = 25.0) -> dict[str, Any]:
     """How the vehicle stopped after a signal at PX4 time ``t_signal_s`` [s], by the truth.
 
-    ``speed_m_s`` at the signal; ``rest_after_s`` until the horizontal speed stayed below
-    :data:`REST_SPEED_M_S` to the end of the window (at least 1 s); ``rest_distance_m`` from
-    the signal point to the rest point; ``max_distance_m`` the farthest from it;
-    ``overshoot_m`` the largest distance past the signal point along the direction of travel;
-    ``reversal_m`` the largest distance flown back from the farthest point so far;
-    ``height_loss_m`` the signal's altitude minus the lowest one after it, ``height_gain_m``
-    the highest minus the signal's (while armed).
-    Over ``window_s`` after the signal, or until disarm.
+    Over ``window_s`` after the signal (or until disarm): ``speed_m_s`` at the signal;
+    ``rest_after_s`` until the horizontal speed stayed below :data:`REST_SPEED_M_S` to the end
+    of the window (at least 1 s); ``rest_distance_m`` from the signal point to the rest point.
+    Over *the stop*, from the signal to :data:`HOLD_AFTER_REST_S` after the rest (the whole
+    window if it never rested): ``overshoot_m`` the largest distance past the signal point
+    along the direction of travel, ``reversal_m`` the largest distance flown back from the
+    farthest point so far, ``height_loss_m`` the signal's altitude minus the lowest one.
+    Over the whole window, what PX4's HOLD did after the stop (it holds an estimate that
+    drifts): ``window_reversal_m``, ``max_distance_m`` from the signal point,
+    ``height_gain_m``, ``window_height_loss_m``.
     """
     win = track.window(t_signal_s, t_signal_s + window_s)
     for _, d in armed_intervals(track):
@@ -293,7 +299,7 @@ def stop_report(track: Track, t_signal_s: float, window_s: float = 25.0) -> dict
     u = v0 / speed0 if speed0 > 1e-3 else np.array([1.0, 0.0])
     rel = win.ned_m[:, :2] - p0[:2]
     along = rel @ u
-    reversal = float(np.max(np.maximum.accumulate(along) - along))
+    back = np.maximum.accumulate(along) - along
     speed = np.hypot(win.vel_ned_m_s[:, 0], win.vel_ned_m_s[:, 1])
     # At rest from the last time it moved faster than REST_SPEED_M_S, if at least 1 s of
     # the window follows (a pause before a swing back is not rest).
@@ -302,16 +308,21 @@ def stop_report(track: Track, t_signal_s: float, window_s: float = 25.0) -> dict
     rest_t: float | None = None
     if k_rest < win.t_s.size and win.t_s[-1] - win.t_s[k_rest] >= 1.0:
         rest_t = float(win.t_s[k_rest])
+    stop = win.t_s <= (math.inf if rest_t is None else rest_t + HOLD_AFTER_REST_S)
+    alt0 = float(-p0[2])
     out.update(
         speed_m_s=_r(speed0, 2),
-        overshoot_m=_r(float(along.max()), 2),
-        reversal_m=_r(reversal, 2),
-        height_loss_m=_r(float(-p0[2] - win.altitude_m.min()), 2),
-        height_gain_m=_r(float(win.altitude_m.max() + p0[2]), 2),
-        max_distance_m=_r(float(np.hypot(rel[:, 0], rel[:, 1]).max()), 2),
         rest_after_s=None if rest_t is None else _r(rest_t - t_signal_s, 2),
         rest_distance_m=None
         if rest_t is None
         else _r(float(np.hypot(*(_at(win, rest_t)[:2] - p0[:2]))), 2),
+        overshoot_m=_r(float(along[stop].max()), 2),
+        reversal_m=_r(float(back[stop].max()), 2),
+        height_loss_m=_r(alt0 - float(win.altitude_m[stop].min()), 2),
+        window_s=_r(float(win.t_s[-1] - t_signal_s), 2),
+        window_reversal_m=_r(float(back.max()), 2),
+        max_distance_m=_r(float(np.hypot(rel[:, 0], rel[:, 1]).max()), 2),
+        height_gain_m=_r(float(win.altitude_m.max()) - alt0, 2),
+        window_height_loss_m=_r(alt0 - float(win.altitude_m.min()), 2),
     )
     return out

@@ -120,12 +120,26 @@ def test_stop_report_measures_overshoot_reversal_and_height_loss() -> None:
     assert good["max_distance_m"] == pytest.approx(2.5, abs=0.01)
     assert good["height_gain_m"] == pytest.approx(0.0, abs=1e-6)
     assert 1.0 < good["rest_after_s"] < 3.5
+    assert good["window_reversal_m"] == pytest.approx(0.0, abs=0.01)
     bad = stop_report(swing_track(4.0, 1.0), 10.0)
     assert bad["reversal_m"] == pytest.approx(4.0, abs=0.01)
+    assert bad["window_reversal_m"] == pytest.approx(4.0, abs=0.01)
     assert bad["height_loss_m"] == pytest.approx(1.0, abs=1e-6)
     assert bad["rest_after_s"] > 6.0
     assert bad["rest_distance_m"] == pytest.approx(1.5, abs=0.05)
     assert bad["max_distance_m"] == pytest.approx(2.5, abs=0.01)
+
+
+def test_a_drift_long_after_the_stop_is_not_the_stop() -> None:
+    """At rest 2.5 m on; 8 s after the signal HOLD creeps 1 m back at 0.25 m/s."""
+    track = swing_track(0.0, 0.0)
+    late = track.t_s > 18.0
+    track.ned_m[late, 0] -= np.clip((track.t_s[late] - 18.0) * 0.25, 0.0, 1.0)
+    track.vel_ned_m_s = np.gradient(track.ned_m, 0.02, axis=0)
+    out = stop_report(track, 10.0)
+    assert out["reversal_m"] == pytest.approx(0.0, abs=0.01)
+    assert out["window_reversal_m"] == pytest.approx(1.0, abs=0.01)
+    assert out["rest_distance_m"] == pytest.approx(2.25, abs=0.05)
 
 
 def test_stop_report_without_truth_after_the_signal() -> None:
