@@ -12,8 +12,10 @@ Model, per axis (north, east: the horizontal parameters; down: the vertical ones
   ``velocity_tau_s``, stationary standard deviation ``velocity_sigma_m_s``);
 * a wander ``w`` that integrates ``b_v`` and is pulled back to zero with time constant
   ``position_tau_s``, so it is smooth and bounded (a second-order Gauss-Markov process);
-* an offset ``o``: a first-order Gauss-Markov process of ``offset_sigma_m`` that changes
-  over minutes (``offset_tau_s``), the part of the error that stays for a whole flight;
+* an offset ``o``: ``offset_mean_m`` plus a first-order Gauss-Markov process of
+  ``offset_sigma_m`` that changes over minutes (``offset_tau_s``), the part of the error
+  that stays for a whole flight (PX4's altitude estimate sat 0.06-0.65 m above the truth
+  at each of seven armings: a mean of -0.3 m down);
 * the bias ``b = w + o``; what goes on the wire: position ``truth + b + n`` (white noise
   ``n`` of ``noise_m``), velocity ``truth + dw/dt`` (``b_v - w / position_tau_s``: the
   reported velocity stays the derivative of the reported position, as an EKF's does).
@@ -43,11 +45,13 @@ class AxisErrorModel:
     position_tau_s
         Time constant of the bias's pull back to zero [s].
     offset_sigma_m
-        Stationary standard deviation of the slow offset [m].
+        Stationary standard deviation of the slow offset about its mean [m].
     offset_tau_s
         Time constant of the slow offset [s].
     noise_m
         Standard deviation of the white noise on each reported position [m].
+    offset_mean_m
+        Mean of the slow offset [m] (NED: negative down is an estimate above the truth).
     """
 
     velocity_sigma_m_s: float
@@ -56,6 +60,7 @@ class AxisErrorModel:
     offset_sigma_m: float
     offset_tau_s: float
     noise_m: float
+    offset_mean_m: float = 0.0
 
     def __post_init__(self) -> None:
         for name in ("velocity_sigma_m_s", "offset_sigma_m", "noise_m"):
@@ -103,9 +108,10 @@ class EstimatorErrorModel:
         velocity_sigma_m_s=0.15,
         velocity_tau_s=1.5,
         position_tau_s=4.0,
-        offset_sigma_m=0.25,
+        offset_sigma_m=0.2,
         offset_tau_s=120.0,
         noise_m=0.03,
+        offset_mean_m=-0.3,
     )
 
 
@@ -128,7 +134,10 @@ class EstimatorError:
         # Start from the stationary distribution, so the first seconds look like the rest.
         self._wander_m = [float(self._rng.normal(0.0, a.wander_sigma_m)) for a in axes]
         self._offset_m = [float(self._rng.normal(0.0, a.offset_sigma_m)) for a in axes]
-        self.bias_m = [w + o for w, o in zip(self._wander_m, self._offset_m, strict=True)]
+        self._mean_m = [a.offset_mean_m for a in axes]
+        self.bias_m = [
+            w + o + m for w, o, m in zip(self._wander_m, self._offset_m, self._mean_m, strict=True)
+        ]
         self._bv = [float(self._rng.normal(0.0, a.velocity_sigma_m_s)) for a in axes]
         self.bias_m_s = [
             bv - w / a.position_tau_s
@@ -161,7 +170,7 @@ class EstimatorError:
             decay = math.exp(-dt_s / axis.offset_tau_s)
             spread = axis.offset_sigma_m * math.sqrt(1.0 - decay * decay)
             self._offset_m[i] = self._offset_m[i] * decay + spread * self._gauss()
-            self.bias_m[i] = w + self._offset_m[i]
+            self.bias_m[i] = w + self._offset_m[i] + self._mean_m[i]
 
     def noise_m(self) -> tuple[float, float, float]:
         """A fresh draw of the white position noise [m]."""

@@ -323,8 +323,18 @@ def test_estimate_error_statistics_match_px4() -> None:
     m/s. The mock with its default estimator error
     over four seeds lands in the same ranges (widened by the stated margins); its truth is
     the true state, the messages carry the estimate."""
-    px4 = [_error_stats(load(t)) for t in ("takeoff_land", "hold_swing", "rtl_6m", "rtl_10m")]
+    traces = [load(t) for t in ("takeoff_land", "hold_swing", "rtl_6m", "rtl_10m")]
+    px4 = [_error_stats(records) for records in traces]
+    # On the ground at arming PX4's altitude estimate read 0.06-0.65 m above the truth.
+    px4_z_at_arm = [
+        rows[-1]["est"][2] - rows[-1]["tru"][2]
+        for records in traces
+        for a in steps(records, "arm")
+        if (rows := samples(records, a["t"] - 1.0, a["t"] + 0.3)) and rows[-1]["tru"][2] < 0.05
+    ]
+    assert len(px4_z_at_arm) >= 6 and max(px4_z_at_arm) < 0.0
     mock = []
+    z_at_arm: list[float] = []
     for seed in range(4):
         config = MockConfig(
             ready_after_s=2.0,
@@ -334,6 +344,7 @@ def test_estimate_error_statistics_match_px4() -> None:
             estimator_error=PX4_SIH_ESTIMATOR_ERROR,
         )
         flight = MockFlight(config)
+        z_at_arm.append(flight.core.estimate_error_ned_m[2])
         flight.arm_and_takeoff(5.0)
         flight.start_offboard()
         flight.fly_velocity(3.0, 0.0, 10.0)
@@ -347,6 +358,7 @@ def test_estimate_error_statistics_match_px4() -> None:
         values = [s[key] for s in mock]
         assert lo <= float(np.mean(values)) <= hi, (key, values, lo, hi)
     assert max(s["h_max"] for s in mock) < max(s["h_max"] for s in px4) + 0.4
+    assert min(px4_z_at_arm) - 0.15 <= float(np.mean(z_at_arm)) <= max(px4_z_at_arm) + 0.15
 
 
 def test_estimate_error_is_seeded_and_off_by_default() -> None:
