@@ -55,6 +55,7 @@ DEFAULT_PARAMS: tuple[ParamDef, ...] = (
     _f("COM_SPOOLUP_TIME", 1.0),
     _i("MAV_COMP_ID", 1),
     _i("MAV_SYS_ID", 1),
+    _i("GF_ACTION", 2),
     _f("MIS_TAKEOFF_ALT", 2.5),
     _f("MPC_ACC_DOWN_MAX", 3.0),
     _f("MPC_ACC_HOR", 3.0),

@@ -76,11 +76,17 @@ def fly_sim(
     during: During | None = None,
     before: Callable[[SimStack], None] | None = None,
     timeout_s: float = 90.0,
+    exact_estimate: bool = False,
 ) -> tuple[FlightOutcome, Truth, SimStack, Executor]:
     truth = Truth()
     box: dict[str, Executor] = {}
+    extra: dict[str, Any] = {"estimator_error": None} if exact_estimate else {}
     with SimStack(
-        mission, world=world or open_world(), mavlink_port=free_udp_port(), ready_after_s=1.0
+        mission,
+        world=world or open_world(),
+        mavlink_port=free_udp_port(),
+        ready_after_s=1.0,
+        **extra,
     ) as stack:
         assert stack.mock is not None
         mock = stack.mock
