@@ -197,81 +197,86 @@ async def run_flight(
             return placed
 
         placement = MissionPlacement(mission, place, ignore_mismatch=opts.ignore_home_mismatch)
-    flight_log = FlightLog(log_dir)
-    session = open_session(settings)
-    with (
-        session,
-        ScanBridge(session, vehicle, key=mission.sensor.key) as bridge,
-        TelemetryPublisher(session, vehicle) as publisher,
-    ):
-        zenoh_rec = ZenohRecorder(publisher, [(w.north_m, w.east_m) for w in planner.mission])
-        executor = Executor(
-            autopilot if autopilot is not None else MavsdkAutopilot(),
-            planner,
-            BridgeScanSource(bridge),
-            config,
-            recorder=TeeRecorder(flight_log, zenoh_rec),
-            placement=placement,
-        )
-        queryable = StatusQueryable(
+    # Closed on the way out, also when the flight raises (the file handle would leak).
+    with contextlib.closing(FlightLog(log_dir)) as flight_log:
+        session = open_session(settings)
+        with (
             session,
-            vehicle,
-            status=lambda: status_snapshot(executor, vehicle),
-            map_snapshot=lambda: map_snapshot(executor.planner.grid, vehicle),
-        )
-        extras = getattr(executor.autopilot, "attitude_battery", None)
-        if on_executor is not None:
-            on_executor(executor)
-        loop = asyncio.get_running_loop()
-        for sig in (signal.SIGINT, signal.SIGTERM):
-            with contextlib.suppress(NotImplementedError, RuntimeError, ValueError):
-                loop.add_signal_handler(sig, executor.request_stop, sig.name)
-        try:
-            async with asyncio.TaskGroup() as tg:
-                side = [tg.create_task(zenoh_rec.run_state(executor.autopilot.telemetry, extras))]
-                if opts.progress:
-                    side.append(tg.create_task(_show_progress(executor)))
-                try:
-                    result = await executor.run()
-                finally:
-                    for task in side:
-                        task.cancel()
-            # The last state and the end events (mission_complete, abort) go out too.
-            zenoh_rec.sink.publish_state(
-                state_message(executor.autopilot.telemetry(), executor.state, extras and extras())
+            ScanBridge(session, vehicle, key=mission.sensor.key) as bridge,
+            TelemetryPublisher(session, vehicle) as publisher,
+        ):
+            zenoh_rec = ZenohRecorder(publisher, [(w.north_m, w.east_m) for w in planner.mission])
+            executor = Executor(
+                autopilot if autopilot is not None else MavsdkAutopilot(),
+                planner,
+                BridgeScanSource(bridge),
+                config,
+                recorder=TeeRecorder(flight_log, zenoh_rec),
+                placement=placement,
             )
-            publisher.flush(1.0)
-        finally:
-            queryable.close()
-            # The handlers stay until the loop closes: a signal while the outputs below are
-            # written asks a finished flight to stop, which is nothing (Python's default
-            # handler would raise in the middle of summary.json instead).
-            with contextlib.suppress(Exception):
-                await executor.autopilot.close()
-    extra: dict[str, Any] = {
-        "mission": mission.name,
-        "vehicle": vehicle,
-        "rate_hz": opts.rate_hz,
-        "jit_warmup_s": None if executor.warmup_s is None else round(executor.warmup_s, 3),
-        "tick_timing": tick_stats_ms(executor.tick_trace),
-        "telemetry": dataclasses.asdict(publisher.stats()),
-    }
-    if executor.home_used is not None:
-        extra["home"] = {
-            **executor.home_used.event_fields(),
-            "text": executor.home_used.text(),
+            queryable = StatusQueryable(
+                session,
+                vehicle,
+                status=lambda: status_snapshot(executor, vehicle),
+                map_snapshot=lambda: map_snapshot(executor.planner.grid, vehicle),
+            )
+            extras = getattr(executor.autopilot, "attitude_battery", None)
+            if on_executor is not None:
+                on_executor(executor)
+            loop = asyncio.get_running_loop()
+            for sig in (signal.SIGINT, signal.SIGTERM):
+                with contextlib.suppress(NotImplementedError, RuntimeError, ValueError):
+                    loop.add_signal_handler(sig, executor.request_stop, sig.name)
+            try:
+                async with asyncio.TaskGroup() as tg:
+                    side = [
+                        tg.create_task(zenoh_rec.run_state(executor.autopilot.telemetry, extras))
+                    ]
+                    if opts.progress:
+                        side.append(tg.create_task(_show_progress(executor)))
+                    try:
+                        result = await executor.run()
+                    finally:
+                        for task in side:
+                            task.cancel()
+                # The last state and the end events (mission_complete, abort) go out too.
+                zenoh_rec.sink.publish_state(
+                    state_message(
+                        executor.autopilot.telemetry(), executor.state, extras and extras()
+                    )
+                )
+                publisher.flush(1.0)
+            finally:
+                queryable.close()
+                # The handlers stay until the loop closes: a signal while the outputs below are
+                # written asks a finished flight to stop, which is nothing (Python's default
+                # handler would raise in the middle of summary.json instead).
+                with contextlib.suppress(Exception):
+                    await executor.autopilot.close()
+        extra: dict[str, Any] = {
+            "mission": mission.name,
+            "vehicle": vehicle,
+            "rate_hz": opts.rate_hz,
+            "jit_warmup_s": None if executor.warmup_s is None else round(executor.warmup_s, 3),
+            "tick_timing": tick_stats_ms(executor.tick_trace),
+            "telemetry": dataclasses.asdict(publisher.stats()),
         }
-    if sim_stack is not None:
-        truth = sim_stack.truth()
-        extra["collisions"] = truth.collisions
-        extra["min_clearance_m"] = (
-            round(truth.min_clearance_m, 3) if math.isfinite(truth.min_clearance_m) else None
-        )
-        extra["world"] = sim_stack.world.name
-    summary = flight_log.summary(result, executor.send_times_s, extra)
-    planner = executor.planner  # a geodetic mission's, placed about the vehicle's home
-    waypoints = [(w.north_m, w.east_m) for w in planner.mission]
-    paths = flight_log.write_outputs(summary, planner.grid, waypoints)
+        if executor.home_used is not None:
+            extra["home"] = {
+                **executor.home_used.event_fields(),
+                "text": executor.home_used.text(),
+            }
+        if sim_stack is not None:
+            truth = sim_stack.truth()
+            extra["collisions"] = truth.collisions
+            extra["min_clearance_m"] = (
+                round(truth.min_clearance_m, 3) if math.isfinite(truth.min_clearance_m) else None
+            )
+            extra["world"] = sim_stack.world.name
+        summary = flight_log.summary(result, executor.send_times_s, extra)
+        planner = executor.planner  # a geodetic mission's, placed about the vehicle's home
+        waypoints = [(w.north_m, w.east_m) for w in planner.mission]
+        paths = flight_log.write_outputs(summary, planner.grid, waypoints)
     if result.ok:
         code = EXIT_OK
     elif result.exit_reason == "interrupted":

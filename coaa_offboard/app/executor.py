@@ -80,6 +80,8 @@ _log = logging.getLogger(__name__)
 
 Action = Literal["hold", "land", "rtl"]
 MAX_RATE_HZ = 50.0
+TAKEOFF_CLIMBING_M_S = 0.3
+"""Still climbing at this vertical speed or more [m/s] (the take-off wait)."""
 
 
 class State(enum.Enum):
@@ -530,6 +532,7 @@ class Executor:
         self._plans: list[PlanResult] = []
         self._tasks: list[asyncio.Task[None]] = []
         self._yaw_deg = 0.0
+        self._ground_down_m = 0.0
         self._down_m = -config.altitude_m
         self._hold_point: tuple[float, float] | None = None
         self._shaper = AnchorShaper(config.shaping.lead_max_m)
@@ -601,6 +604,11 @@ class Executor:
             self._texts_seen = len(self.autopilot.statustexts_since(0))
             if self._stop_event.is_set():
                 raise Interrupted(f"{self._stop_reason} before arming: nothing armed")
+            ground = self.autopilot.telemetry().position_ned_m[2]
+            # The altitude is above the take-off point: PX4's estimate of the ground sits
+            # off its local origin (0.06-0.65 m above it at each arming on SITL).
+            self._ground_down_m = ground if math.isfinite(ground) else 0.0
+            self._down_m = self._ground_down_m - cfg.altitude_m
             await self.autopilot.arm()
 
         self._enter(State.TAKEOFF)
@@ -749,8 +757,8 @@ class Executor:
                 raise Interrupted(f"{self._stop_reason} while waiting for take-off altitude")
             tel = self.autopilot.telemetry()
             now = self.clock.now()
-            alt = -tel.position_ned_m[2]
-            climbing = abs(tel.velocity_ned_m_s[2]) >= cfg.rest_speed_m_s
+            alt = self._ground_down_m - tel.position_ned_m[2]
+            climbing = abs(tel.velocity_ned_m_s[2]) >= TAKEOFF_CLIMBING_M_S
             if tel.mode is not Mode.TAKEOFF and not climbing and alt >= 0.8 * cfg.altitude_m:
                 if alt >= cfg.altitude_m - cfg.takeoff_tolerance_m:
                     return
@@ -1073,8 +1081,8 @@ class Executor:
             age = math.inf if tel.updated_s is None else now - tel.updated_s
             raise LinkLost(
                 f"no telemetry for {age:.1f} s: MAVLink link lost; once setpoints stop "
-                "reaching PX4, its offboard-loss action (COM_OBL_RC_ACT, checked at PREFLIGHT) "
-                "is in charge"
+                "reaching PX4, its offboard-loss failsafe (COM_OBL_RC_ACT, checked at "
+                "PREFLIGHT) is in charge"
             )
         if tel.mode is not Mode.OFFBOARD:
             if self.watchdog is not None:
@@ -1122,6 +1130,7 @@ class Executor:
         hn, he = (float(x) for x in brake.rest_ne_m)
         self._hold_point = (hn, he)
         self._hold_here(tel, why)
+        self._out_scan = None  # these commands are not shaped from a planner output
         start = self.clock.now()
         still: collections.deque[tuple[float, float, float]] = collections.deque()
         while True:

@@ -269,6 +269,21 @@ class Px4Commander:
             ),
         )
 
+    def _offboard_loss_mode(self) -> Px4Mode | None:
+        """The mode COM_OBL_RC_ACT asks for on offboard loss (None: terminate or disarm).
+
+        Position, altitude and stabilized need a pilot; the mock has no RC, so PX4's
+        fallback applies: the RC-loss action NAV_RCL_ACT (1 Hold, 2 Return, 3 Land,
+        5 Terminate, 6 Disarm)."""
+        obl = int(self.params["COM_OBL_RC_ACT"])
+        by_obl = {3: Px4Mode.RTL, 4: Px4Mode.LAND, 5: Px4Mode.HOLD}
+        if obl in by_obl:
+            return by_obl[obl]
+        if obl in (6, 7):
+            return None
+        rcl = int(self.params["NAV_RCL_ACT"])
+        return {1: Px4Mode.HOLD, 2: Px4Mode.RTL, 3: Px4Mode.LAND}.get(rcl)
+
     def _update_logic(self) -> None:
         now = self._t
         if not self._ready and self.boot_s >= self.config.ready_after_s:
@@ -278,13 +293,18 @@ class Px4Commander:
         self._land_detector(now)
         if not self.armed:
             return
-        # Offboard loss (COM_OF_LOSS_T, then NAV_RCL_ACT = 2: return).
+        # Offboard loss: COM_OF_LOSS_T, then COM_OBL_RC_ACT (pilot modes, with no RC here,
+        # fall through to NAV_RCL_ACT).
         if self.mode is Px4Mode.OFFBOARD and self._offboard is not None:
             age = now - self._offboard.t_s
             if age > self.params["COM_OF_LOSS_T"] + OFFBOARD_LOSS_DETECT_S:
                 self.statustext(SEVERITY_CRITICAL, "Failsafe activated")
                 self.failsafe_active = True
-                self._enter_mode(Px4Mode.LAND if self.position_lost else Px4Mode.RTL)
+                action = Px4Mode.LAND if self.position_lost else self._offboard_loss_mode()
+                if action is None:
+                    self._disarm("Disarmed by failsafe")
+                else:
+                    self._enter_mode(action)
         if (
             isinstance(self._task, TakeoffTask)
             and self.mode is Px4Mode.TAKEOFF

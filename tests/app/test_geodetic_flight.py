@@ -53,7 +53,9 @@ def test_mission_without_home_flies_about_the_mock_home(tmp_path: Path) -> None:
         (stack.mock.home.lat_deg, stack.mock.home.lon_deg),
         atol=1.5e-7,
     )
-    assert (used.north_m, used.east_m) == (0.0, 0.0)
+    # Home's local position is the estimate where the home was set: off the local origin by
+    # the estimate's error (the mock carries PX4 SITL's; EKF2's origin sat 0.15-0.31 m off).
+    assert np.hypot(used.north_m, used.east_m) < 1.0
     end = np.asarray(truth.p[-1])
     assert np.hypot(end[0] - 20.0, end[1]) < 1.5
     (event,) = _events(tmp_path, "home")

@@ -183,8 +183,11 @@ def test_a_stock_subscriber_sees_the_whole_flight(tmp_path: Path) -> None:
     assert len(cmds) >= 0.9 * sent
     assert _increasing(cmds, "tick") and _increasing(cmds, "sent_s")
     assert cmds[-1]["tick"] >= sent
+    # Braking to rest at the end ("done") is not shaped from a planner output: no scan.
+    planned = [c for c in cmds if c["hold"] != "done"]
     stamped = [c for c in cmds if c["scan_seq"] is not None]
-    assert len(stamped) >= len(cmds) - 5  # all but the ticks before the first planner output
+    assert len(stamped) >= len(planned) - 5  # all but the ticks before the first output
+    assert all(c["scan_seq"] is None for c in cmds if c["hold"] == "done")
     for c in stamped:
         assert c["scan_timestamp_s"] in w.scan_stamps  # a scan that really was published
         assert c["scan_age_s"] == c["sent_s"] - c["scan_received_s"]

@@ -18,7 +18,6 @@ from helpers import fly, short_mission, until
 from coaa_offboard.app.executor import Executor, State
 from coaa_offboard.app.sim_stack import SimStack
 from coaa_offboard.mock import MockAutopilot, Px4Mode
-from coaa_offboard.mock.modes import AutoLimits, rtl_return_alt_m
 
 LINK_LOSS_S = 3.0
 COMMANDS_THAT_FIGHT = {176, 20, 21, 22, 400}  # set mode, RTL, land, take-off, arm
@@ -29,10 +28,13 @@ def _speed(mock: MockAutopilot) -> float:
 
 
 @pytest.mark.timeout(150)
-def test_link_loss_mid_flight_px4_rtl_takes_over_and_the_app_stands_back(
+def test_link_loss_mid_flight_px4_holds_and_the_app_stands_back(
     tmp_path: Path,
 ) -> None:
+    """The mock flies the failsafe set coaa-fly requires (COM_OBL_RC_ACT 5): after
+    COM_OF_LOSS_T, HOLD where the last setpoint brought it, no climb, no return home."""
     marks: dict[str, float] = {}
+    where: dict[str, np.ndarray] = {}
 
     async def lose_link(ex: Executor, stack: SimStack) -> None:
         assert stack.mock is not None
@@ -40,43 +42,45 @@ def test_link_loss_mid_flight_px4_rtl_takes_over_and_the_app_stands_back(
         await until(lambda: ex.state is State.FOLLOW and _speed(mock) > 2.5)
         marks["v"] = _speed(mock)
         marks["alt"] = mock.altitude_m
-        marks["dist"] = float(np.hypot(*mock.position_ned_m[:2]))
+        where["loss"] = mock.position_ned_m.copy()
         marks["loss"] = time.monotonic()
         mock.lose_link(LINK_LOSS_S)
-        await until(lambda: mock.mode is Px4Mode.RTL, 5.0)
-        marks["rtl"] = time.monotonic()
+        await until(lambda: mock.mode is Px4Mode.HOLD, 5.0)
+        marks["failsafe"] = time.monotonic()
         await until(lambda: ex.state is State.ABORT, 10.0)
         marks["abort"] = time.monotonic()
         # Watch on after the link is back: PX4 stays in charge.
         await asyncio.sleep(max(0.0, marks["loss"] + LINK_LOSS_S + 4.0 - time.monotonic()))
         marks["end"] = time.monotonic()
-        marks["alt_end"] = mock.altitude_m
 
     flight = fly(short_mission(100.0), tmp_path, during=lose_link, timeout_s=120.0)
     out, w = flight.outcome, flight.witness
     loss = marks["loss"]
     last_sp = max(sp.t_s for sp in w.setpoints() if sp.t_s < loss + 0.02)
-    window = w.between(marks["rtl"], marks["end"])
+    window = w.between(marks["failsafe"], marks["end"])
+    truth = flight.truth
+    t = np.asarray(truth.t)
+    p = np.asarray(truth.p)[(t >= loss) & (t <= marks["end"])]
+    travel_m = float(np.max(np.hypot(*(p[:, :2] - where["loss"][:2]).T)))
+    alts = np.array([s.altitude_m for s in window])
     print(
-        f"\nlink loss at {marks['v']:.2f} m/s, {marks['alt']:.2f} m: RTL "
-        f"{marks['rtl'] - last_sp:.2f} s after the last setpoint; app aborted "
-        f"{marks['abort'] - loss:.2f} s after the loss ({out.result.message!r}); altitude "
-        f"{marks['alt_end']:.1f} m {marks['end'] - loss:.1f} s after the loss, "
-        f"{marks['dist']:.1f} m from home"
+        f"\nlink loss at {marks['v']:.2f} m/s, {marks['alt']:.2f} m: HOLD "
+        f"{marks['failsafe'] - last_sp:.2f} s after the last setpoint; app aborted "
+        f"{marks['abort'] - loss:.2f} s after the loss ({out.result.message!r}); "
+        f"{travel_m:.1f} m from the loss point at most, "
+        f"altitude {alts.min():.1f}-{alts.max():.1f} m"
     )
     # The app: detected, said so, and named who is in charge.
     assert out.result.exit_reason == "link_lost" and out.exit_code == 1
     assert "link lost" in out.result.message and "failsafe" in out.result.message
     assert 1.4 <= marks["abort"] - loss <= 3.0
-    # PX4's failsafe (COM_OF_LOSS_T 1 s + 40 ms) took over, RTL.
-    assert 0.9 <= marks["rtl"] - last_sp <= 1.4
-    assert window and all(s.mode is Px4Mode.RTL and s.failsafe and s.armed for s in window)
-    # Truth: climbing to the return altitude PX4's rule gives at that distance from home
-    # (RTL_CONE_ANG: within RTL_MIN_DIST of home the cone's height, at least 2 NAV_ACC_RAD,
-    # not RTL_RETURN_ALT); the estimate's error moves the truth by up to ~0.8 m.
-    alts = np.array([s.altitude_m for s in window])
-    return_alt = rtl_return_alt_m(AutoLimits(), marks["dist"], marks["alt"])
-    assert alts.max() >= return_alt - 0.8
+    # PX4's failsafe (COM_OF_LOSS_T 1 s + 40 ms) took over: HOLD, not Return.
+    assert 0.9 <= marks["failsafe"] - last_sp <= 1.4
+    assert window and all(s.mode is Px4Mode.HOLD and s.failsafe and s.armed for s in window)
+    # Truth: no climb to a return altitude (the estimate's error moves it up to ~0.9 m),
+    # and it stayed near where the link went: the last setpoint for 1 s, then HOLD's stop.
+    assert alts.max() <= marks["alt"] + 1.0
+    assert travel_m <= 2.0 * marks["v"] + 3.0
     # Not fought: no command from the app reached the vehicle after the loss, and no
     # offboard setpoint after the link came back.
     assert not COMMANDS_THAT_FIGHT & set(w.commands_after(loss))
