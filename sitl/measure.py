@@ -129,7 +129,8 @@ def fly_mock(mission: str, log_dir: Path) -> int:
     import asyncio
 
     from coaa_offboard.app.cli import FlyOptions, run_flight
-    from coaa_offboard.app.sim_stack import SimStack, free_udp_port
+    from coaa_offboard.app.sim_stack import SimStack
+    from coaa_offboard.loopback import free_udp_port
     from coaa_offboard.mission import load_mission
 
     m = load_mission(mission)

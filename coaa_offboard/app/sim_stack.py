@@ -15,11 +15,11 @@ against the world for ``collisions`` and ``min_clearance_m``.
 
 from __future__ import annotations
 
-import socket
 from pathlib import Path
 from types import TracebackType
 from typing import Any
 
+from coaa_offboard.loopback import free_tcp_port, free_udp_port, udp_port_busy
 from coaa_offboard.mission.schema import Mission
 from coaa_offboard.mock import LinkConfig, MockAutopilot, MockConfig
 from coaa_offboard.mock.config import PX4_SIH_ESTIMATOR_ERROR
@@ -33,27 +33,6 @@ from coaa_offboard.sim.vehicle import VehicleParams
 from coaa_offboard.sim.world import World
 
 DEFAULT_MAVLINK_PORT = 14540
-
-
-def udp_port_free(port: int) -> bool:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        try:
-            s.bind(("127.0.0.1", port))
-        except OSError:
-            return False
-    return True
-
-
-def free_udp_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
-
-
-def free_tcp_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
 
 
 def mock_truth_watcher(
@@ -121,7 +100,7 @@ class SimStack:
         self.world = world
         if mavlink_port is None:
             mavlink_port = (
-                DEFAULT_MAVLINK_PORT if udp_port_free(DEFAULT_MAVLINK_PORT) else free_udp_port()
+                DEFAULT_MAVLINK_PORT if not udp_port_busy(DEFAULT_MAVLINK_PORT) else free_udp_port()
             )
         self.mavlink_port = mavlink_port
         self.zenoh_endpoint: str | None = (

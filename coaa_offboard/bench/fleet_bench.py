@@ -954,7 +954,7 @@ def _vehicle_figures(
 def _router() -> Iterator[tuple[Any, str]]:
     import zenoh
 
-    from coaa_offboard.app.sim_stack import free_tcp_port
+    from coaa_offboard.loopback import free_tcp_port
     from coaa_offboard.zenoh_io.config import loopback_config
 
     endpoint = f"tcp/127.0.0.1:{free_tcp_port()}"
@@ -1039,7 +1039,7 @@ def run_fleet(
 
     ``sim_nice``: the nice value the sim workers run at; ``app_nice``: the apps' (0: the
     bench's)."""
-    from coaa_offboard.app.sim_stack import free_udp_port
+    from coaa_offboard.loopback import free_udp_port
 
     nominal_ms = 1000.0 / NOMINAL_RATE_HZ
     vehicles: list[_Vehicle] = []

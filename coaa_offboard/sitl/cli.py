@@ -29,7 +29,6 @@ import logging
 import math
 import os
 import signal
-import socket
 import subprocess
 import sys
 import time
@@ -42,6 +41,7 @@ from typing import Any
 import numpy as np
 
 from coaa_offboard.errors import ConfigError, FlightError
+from coaa_offboard.loopback import free_tcp_port, tcp_port_busy
 from coaa_offboard.sitl.params import flight_params
 from coaa_offboard.sitl.px4 import (
     Px4Build,
@@ -81,21 +81,6 @@ def zenoh_config_text(role: str, port: int) -> str:
         "  scouting: { multicast: { enabled: false } },\n"
         "}\n"
     )
-
-
-def free_tcp_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
-
-
-def tcp_port_busy(port: int) -> bool:
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
-        try:
-            s.bind(("127.0.0.1", port))
-        except OSError:
-            return True
-    return False
 
 
 def default_work_dir(instance: int) -> Path:

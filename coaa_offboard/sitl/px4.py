@@ -20,7 +20,6 @@ import contextlib
 import os
 import shutil
 import signal
-import socket
 import subprocess
 import time
 from collections.abc import Iterable, Mapping
@@ -28,6 +27,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from coaa_offboard.errors import ConfigError, FlightError
+from coaa_offboard.loopback import udp_port_busy
 
 READY_TEXT = "Ready for takeoff!"
 BUILD_COMMAND = "make px4_sitl_default"
@@ -126,16 +126,6 @@ class Px4Ports:
     def we_bind(self) -> tuple[int, ...]:
         """The ports the launcher (sensor) and coaa-fly bind, where PX4 sends."""
         return (self.offboard_remote, self.sih_display_remote)
-
-
-def udp_port_busy(port: int) -> bool:
-    """True if a UDP socket already holds ``port`` (on 127.0.0.1 or any address)."""
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        try:
-            s.bind(("127.0.0.1", port))
-        except OSError:
-            return True
-    return False
 
 
 def busy_ports(ports: Iterable[int]) -> list[int]:

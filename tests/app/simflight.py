@@ -14,8 +14,9 @@ import numpy as np
 
 from coaa_offboard.app.cli import FlightOutcome, FlyOptions, run_flight
 from coaa_offboard.app.executor import Executor
-from coaa_offboard.app.sim_stack import SimStack, free_udp_port
+from coaa_offboard.app.sim_stack import SimStack
 from coaa_offboard.core.gridspec import GridSpec
+from coaa_offboard.loopback import free_udp_port
 from coaa_offboard.mission.schema import Mission
 from coaa_offboard.mock import Px4Mode
 from coaa_offboard.sim.world import World

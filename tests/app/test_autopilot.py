@@ -8,7 +8,7 @@ import time
 import pytest
 
 from coaa_offboard.app.autopilot import MavsdkAutopilot, Mode
-from coaa_offboard.app.sim_stack import free_udp_port
+from coaa_offboard.loopback import free_udp_port
 from coaa_offboard.mock import LinkConfig, MockAutopilot, MockConfig
 
 pytestmark = pytest.mark.timeout(60)

@@ -16,7 +16,7 @@ from typing import Any
 
 import zenoh
 
-from coaa_offboard.app.sim_stack import free_tcp_port
+from coaa_offboard.loopback import free_tcp_port
 from coaa_offboard.zenoh_io.bridge import undeclare
 
 VEHICLE = "uav7"
@@ -125,7 +125,8 @@ def test_sim_flight_as_a_client_of_a_router_under_another_vehicle_id(tmp_path: P
     }
     cmds = seen[f"coaa/{VEHICLE}/telemetry/command"]
     assert len(cmds) >= 0.9 * (summary["setpoint_interval"]["count"] + 1)
-    assert all(c["scan_seq"] is not None for c in cmds[5:])
+    # Every planned command carries its scan (braking to rest at the end, "done", has none).
+    assert all(c["scan_seq"] is not None for c in cmds[5:] if c["hold"] != "done")
     assert statuses and statuses[0]["state"] == "FOLLOW" and statuses[0]["vehicle"] == VEHICLE
     events = [e["event"] for e in seen[f"coaa/{VEHICLE}/events"]]
     assert "waypoint_reached" in events and "mission_complete" in events
