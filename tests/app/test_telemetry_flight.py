@@ -187,7 +187,7 @@ def test_a_stock_subscriber_sees_the_whole_flight(tmp_path: Path) -> None:
     planned = [c for c in cmds if c["hold"] != "done"]
     stamped = [c for c in cmds if c["scan_seq"] is not None]
     assert len(stamped) >= len(planned) - 5  # all but the ticks before the first output
-    assert all(c["scan_seq"] is None for c in cmds if c["hold"] == "done")
+    assert sum(c["scan_seq"] is not None for c in cmds if c["hold"] == "done") <= 1
     for c in stamped:
         assert c["scan_timestamp_s"] in w.scan_stamps  # a scan that really was published
         assert c["scan_age_s"] == c["sent_s"] - c["scan_received_s"]

@@ -123,8 +123,11 @@ def test_fake_flight_commands_carry_the_scan_of_the_step_behind_them(tmp_path: P
     assert len(cmds) == len(ex.send_times_s)
     assert [c["tick"] for c in cmds] == list(range(1, len(cmds) + 1))
     assert [c["sent_s"] for c in cmds] == ex.send_times_s
+    # Braking to rest at the end ("done") is not shaped from a planner output: no scan.
+    braking = [c for c in cmds if c["hold"] == "done"]
+    assert braking and sum(c["scan_seq"] is not None for c in braking) <= 1  # FOLLOW's last
     stamped = [c for c in cmds if c["scan_seq"] is not None]
-    assert len(stamped) >= len(cmds) - 2
+    assert len(stamped) >= len(cmds) - len(braking) - 2
     period = cfg.period_s
     for c in stamped:
         # A step uses the scan read on the tick that started it, and its output is sent one
