@@ -21,6 +21,7 @@ import time
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import pytest
 
 REPO = Path(__file__).resolve().parents[2]
@@ -151,3 +152,81 @@ def test_stop_at_speed(tmp_path: Path) -> None:
     assert stop["rest_distance_m"] <= 3.0, stop
     assert stop["reversal_m"] <= 0.5, stop
     assert stop["height_loss_m"] <= 0.3, stop
+
+
+def _children(pid: int) -> list[int]:
+    """Processes whose parent is ``pid`` (from /proc)."""
+    out = []
+    for stat in Path("/proc").glob("[0-9]*/stat"):
+        try:
+            fields = stat.read_text().rsplit(")", 1)[1].split()
+        except OSError:
+            continue
+        if int(fields[1]) == pid:
+            out.append(int(stat.parent.name))
+    return out
+
+
+@pytest.mark.timeout(FLIGHT_TIMEOUT_S)
+def test_app_killed_at_speed_px4_holds_then_lands_in_place(tmp_path: Path) -> None:
+    """coaa-fly SIGKILLed in FOLLOW at 3 m/s or more (no hold, no goodbye): with the
+    recommended parameters PX4 flies the last (anchored) setpoint for COM_OF_LOSS_T, then
+    HOLDs, and lands there once the app's heartbeat has been gone for COM_DL_LOSS_T
+    (NAV_DLL_ACT Land): no climb to a return altitude, no flight home. By the ULog's truth."""
+    from coaa_offboard.sitl.ulog_truth import NAV_HOLD, NAV_LAND, NAV_OFFBOARD, load_track
+
+    port = free_tcp_port()
+    proc = subprocess.Popen(
+        coaa_sitl("factory_floor.yaml", tmp_path, "--zenoh-port", str(port), "--settle", "40")
+    )
+    fast = threading.Event()
+    session = None
+    try:
+        deadline = time.monotonic() + 60.0
+        while session is None and time.monotonic() < deadline:
+            try:
+                session, _sub = _watch_speed(f"tcp/127.0.0.1:{port}", fast, 3.0)
+            except Exception:
+                time.sleep(1.0)
+        assert session is not None, "coaa-sitl's Zenoh session never opened"
+        assert fast.wait(300.0), "the app never flew at 3 m/s in FOLLOW"
+        apps = [
+            c for c in _children(proc.pid)
+            if b"coaa_offboard.app.cli" in Path(f"/proc/{c}/cmdline").read_bytes()
+        ]  # fmt: skip
+        assert len(apps) == 1, apps
+        os.kill(apps[0], signal.SIGKILL)
+        code = proc.wait(FLIGHT_TIMEOUT_S - 360)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+        if session is not None:
+            session.close()
+    assert code == 128 + signal.SIGKILL
+    track = load_track(sorted((tmp_path / "px4-ulog").glob("*.ulg")))
+    nav = track.nav_state
+    changes = [k for k in range(1, nav.size) if nav[k] != nav[k - 1]]
+    after = [k for k in changes if nav[k - 1] == NAV_OFFBOARD]
+    assert after, "PX4 never left OFFBOARD"
+    k = after[-1]
+    assert nav[k] == NAV_HOLD, f"offboard loss went to nav_state {nav[k]}, not HOLD"
+    t_fs = float(track.status_t_s[k])
+    landed = [j for j in changes if j > k and nav[j] == NAV_LAND]
+    assert landed, "PX4 never landed after the offboard loss"
+    t_land = float(track.status_t_s[landed[0]])
+    t_kill = t_fs - 1.0  # COM_OF_LOSS_T: the last setpoint arrived about then
+    win = track.window(t_kill, t_land)
+    p0 = win.ned_m[0]
+    dist = float(np.max(np.hypot(*(win.ned_m[:, :2] - p0[:2]).T)))
+    climb = float(np.max(win.altitude_m) - -p0[2])
+    print(
+        f"\nkilled at {float(np.hypot(*win.vel_ned_m_s[0, :2])):.2f} m/s: HOLD after "
+        f"COM_OF_LOSS_T, at most {dist:.2f} m from the kill point, {climb:.2f} m higher, "
+        f"LAND {t_land - t_fs:.1f} s after HOLD"
+    )
+    # The anchored last setpoint's bound (docs/flight.md): 1 m + v / MPC_XY_P, plus HOLD's
+    # own stop and its wander on a drifting estimate.
+    assert dist <= 8.0
+    assert climb <= 1.5  # the estimate's altitude wander, not a 30 m return altitude
+    assert t_land - t_fs <= 40.0
