@@ -672,12 +672,13 @@ class Executor:
         stop = asyncio.create_task(self._stop_event.wait(), name="stop request")
         try:
             await asyncio.wait({work, stop}, return_when=asyncio.FIRST_COMPLETED)
-        finally:
+        finally:  # also when the flight itself is cancelled: no orphaned check
             stop.cancel()
-        if not work.done():
-            work.cancel()
-            with contextlib.suppress(asyncio.CancelledError):
-                await work
+            if not work.done():
+                work.cancel()
+                with contextlib.suppress(asyncio.CancelledError):
+                    await work
+        if work.cancelled():
             raise Interrupted(f"{self._stop_reason} during {what}: nothing armed")
         work.result()
 
