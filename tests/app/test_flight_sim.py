@@ -147,8 +147,10 @@ def test_stop_at_5_m_s_brakes_to_rest_without_swinging_back(
     assert along.max() <= past_m
     assert reversal <= back_m
     assert height_loss <= lost_m
-    assert speed_at_hold < (0.35 if exact_estimate else 0.6)  # at rest when HOLD began
-    assert hold - t0 < 8.0
+    # At rest when HOLD began. With the estimate's error the truth moves by the error's rate
+    # (0.24 m/s sigma), and stillness of the estimate can take up to settle_timeout_s (15 s).
+    assert speed_at_hold < (0.35 if exact_estimate else 0.8)
+    assert hold - t0 < (8.0 if exact_estimate else 16.0)
 
 
 class _HangingPlanner:

@@ -56,7 +56,9 @@ def _check_flew_to_the_end(mission: Mission, flight: Flight) -> None:
     leg = [x for x in w.samples if x.t_s >= first_off.t_s]
     last_off = max(k for k, x in enumerate(leg) if x.mode is Px4Mode.OFFBOARD)
     assert all(x.mode is Px4Mode.OFFBOARD and x.armed for x in leg[: last_off + 1])
-    assert leg[last_off + 1].mode is Px4Mode.LAND  # the end action, straight from OFFBOARD
+    # The end action: HOLD at rest first (so PX4 disarms into HOLD, not OFFBOARD), then LAND.
+    after = [x.mode for x in leg[last_off + 1 :]]
+    assert next(m for m in after if m is not Px4Mode.HOLD) is Px4Mode.LAND, after[:5]
     assert not any(x.failsafe for x in w.samples)
     end = np.asarray(flight.truth.p[-1])
     final = wps[-1]
