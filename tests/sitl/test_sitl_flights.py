@@ -116,6 +116,24 @@ def _watch_speed(endpoint: str, fast: threading.Event, speed_m_s: float) -> Any:
     return session, sub
 
 
+def _open_when_fast(port: int, speed_m_s: float) -> Any:
+    """A session watching coaa-sitl's sensor endpoint (retried while coaa-sitl starts),
+    returned once the app reports FOLLOW at ``speed_m_s`` or more; close it."""
+    fast = threading.Event()
+    session = None
+    deadline = time.monotonic() + 60.0
+    while session is None and time.monotonic() < deadline:
+        try:
+            session, _sub = _watch_speed(f"tcp/127.0.0.1:{port}", fast, speed_m_s)
+        except Exception:
+            time.sleep(1.0)
+    assert session is not None, "coaa-sitl's Zenoh session never opened"
+    if not fast.wait(300.0):
+        session.close()
+        raise AssertionError(f"the app never flew at {speed_m_s} m/s in FOLLOW")
+    return session
+
+
 @pytest.mark.timeout(FLIGHT_TIMEOUT_S)
 def test_stop_at_speed(tmp_path: Path) -> None:
     """SIGINT at about 5 m/s (the estate's legs, FOLLOW at 4.5 m/s or more by the estimate):
@@ -123,17 +141,9 @@ def test_stop_at_speed(tmp_path: Path) -> None:
     0.3 m, by the ground truth (issue 12's goals)."""
     port = free_tcp_port()
     proc = subprocess.Popen(coaa_sitl("estate_inventory.yaml", tmp_path, "--zenoh-port", str(port)))
-    fast = threading.Event()
     session = None
     try:
-        deadline = time.monotonic() + 60.0
-        while session is None and time.monotonic() < deadline:
-            try:
-                session, _sub = _watch_speed(f"tcp/127.0.0.1:{port}", fast, 4.5)
-            except Exception:
-                time.sleep(1.0)
-        assert session is not None, "coaa-sitl's Zenoh session never opened"
-        assert fast.wait(300.0), "the app never flew at 4.5 m/s in FOLLOW"
+        session = _open_when_fast(port, 4.5)
         proc.send_signal(signal.SIGINT)
         code = proc.wait(FLIGHT_TIMEOUT_S - 360)
     finally:
@@ -179,17 +189,9 @@ def test_app_killed_at_speed_px4_holds_then_lands_in_place(tmp_path: Path) -> No
     proc = subprocess.Popen(
         coaa_sitl("factory_floor.yaml", tmp_path, "--zenoh-port", str(port), "--settle", "40")
     )
-    fast = threading.Event()
     session = None
     try:
-        deadline = time.monotonic() + 60.0
-        while session is None and time.monotonic() < deadline:
-            try:
-                session, _sub = _watch_speed(f"tcp/127.0.0.1:{port}", fast, 3.0)
-            except Exception:
-                time.sleep(1.0)
-        assert session is not None, "coaa-sitl's Zenoh session never opened"
-        assert fast.wait(300.0), "the app never flew at 3 m/s in FOLLOW"
+        session = _open_when_fast(port, 3.0)
         apps = [
             c for c in _children(proc.pid)
             if b"coaa_offboard.app.cli" in Path(f"/proc/{c}/cmdline").read_bytes()
