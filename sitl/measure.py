@@ -140,6 +140,19 @@ def fly_mock(mission: str, log_dir: Path) -> int:
     return out.exit_code
 
 
+def _fly_one(cmd: list[str], name: str, k: int, log_dir: Path, kind: str) -> dict[str, Any]:
+    """Run one flight's command, read its summary.json, print and return its row."""
+    t0 = time.monotonic()
+    code = subprocess.run(cmd, check=False).returncode
+    try:
+        s = json.loads((log_dir / "summary.json").read_text())
+    except (OSError, ValueError):
+        s = {}
+    row = _row(name, k, code, s, time.monotonic() - t0, log_dir, kind)
+    print(table([row]).splitlines()[-1], flush=True)
+    return row
+
+
 def main() -> int:
     if len(sys.argv) == 4 and sys.argv[1] == "--mock-one":
         return fly_mock(sys.argv[2], Path(sys.argv[3]))
@@ -177,25 +190,11 @@ def main() -> int:
                 cmd += ["--gcs-port", args.gcs_port]
             if args.zenoh_port:
                 cmd += ["--zenoh-port", args.zenoh_port]
-            t0 = time.monotonic()
-            code = subprocess.run(cmd, check=False).returncode
-            try:
-                s = json.loads((log_dir / "summary.json").read_text())
-            except (OSError, ValueError):
-                s = {}
-            rows.append(_row(name, k, code, s, time.monotonic() - t0, log_dir, "px4"))
-            print(table(rows[-1:]).splitlines()[-1], flush=True)
+            rows.append(_fly_one(cmd, name, k, log_dir, "px4"))
         for k in range(1, args.mock_runs + 1):
             log_dir = args.out / f"{name}-mock-{k}"
             cmd = [sys.executable, __file__, "--mock-one", mission, str(log_dir)]
-            t0 = time.monotonic()
-            code = subprocess.run(cmd, check=False).returncode
-            try:
-                s = json.loads((log_dir / "summary.json").read_text())
-            except (OSError, ValueError):
-                s = {}
-            rows.append(_row(name, k, code, s, time.monotonic() - t0, log_dir, "mock"))
-            print(table(rows[-1:]).splitlines()[-1], flush=True)
+            rows.append(_fly_one(cmd, name, k, log_dir, "mock"))
     result = {"meta": meta, "ranges": ranges(rows), "runs": rows}
     (args.out / "measure.json").write_text(json.dumps(result, indent=2) + "\n")
     print(json.dumps(meta))
