@@ -9,11 +9,13 @@ Supported (docs/missions.md, "Importing QGroundControl plans"):
   a NAV_LAND with a position adds that position as the target);
 - item frames 3 (GLOBAL_RELATIVE_ALT) and 0 (GLOBAL, AMSL minus the planned home altitude);
 - ``mission.plannedHomePosition`` as ``home``; ``mission.hoverSpeed`` as cruise speed;
-- one ``geoFence.polygons`` entry with ``inclusion: true`` as the geofence.
+- ``geoFence.polygons`` (``inclusion`` true or false) and ``geoFence.circles``
+  (``circle.center``, ``circle.radius`` [m], ``inclusion``) as the mission's fences: a lone
+  inclusion polygon as ``geofence``, anything else as ``fences``.
 
-Anything else (ComplexItem surveys, DO_* commands, exclusion polygons, circles, differing
-waypoint altitudes) is an error naming the item, because flying a different route than the
-one planned is worse than refusing. Rally points are ignored.
+Anything else (ComplexItem surveys, DO_* commands, differing waypoint altitudes) is an error
+naming the item, because flying a different route than the one planned is worse than
+refusing. Rally points are ignored.
 """
 
 from __future__ import annotations
@@ -58,7 +60,8 @@ class _Plan:
     def __init__(self, source: str) -> None:
         self.source = source
         self.wp_items: list[int] = []  # waypoints[k] came from mission.items[wp_items[k]]
-        self.fence_index: int | None = None
+        self.fence_index: int | None = None  # the lone inclusion polygon, as geofence
+        self.fence_fields: list[str] = []  # fences[k] came from fence_fields[k]
 
     def fail(self, field: str, message: str) -> MissionError:
         return MissionError(f"{self.source}: {field}: {message}")
@@ -222,24 +225,15 @@ class _Plan:
         return wp
 
     def geofence(self, fence: dict[str, Any], out: dict[str, Any]) -> None:
-        circles = fence.get("circles") or []
-        if circles:
-            raise self.fail("geoFence.circles", "unsupported; expected inclusion polygons only")
+        """``geoFence.polygons`` and ``geoFence.circles`` into the mission's fences: a lone
+        inclusion polygon becomes ``geofence`` (as before fences existed), anything else
+        ``fences`` (every shape, in plan order: polygons, then circles)."""
         polygons = self.array(fence.get("polygons") or [], "geoFence.polygons")
+        circles = self.array(fence.get("circles") or [], "geoFence.circles")
+        shapes: list[dict[str, Any]] = []
         for k, raw in enumerate(polygons):
             field = f"geoFence.polygons[{k}]"
             poly = self.mapping(raw, field)
-            if poly.get("inclusion") is not True:
-                raise self.fail(
-                    f"{field}.inclusion", "unsupported exclusion polygon; expected true (inclusion)"
-                )
-            if self.fence_index is not None:
-                raise self.fail(
-                    field,
-                    f"expected a single inclusion polygon, the first is "
-                    f"geoFence.polygons[{self.fence_index}]",
-                )
-            self.fence_index = k
             vertices = []
             for j, v in enumerate(self.array(poly.get("polygon"), f"{field}.polygon")):
                 pair = self.array(v, f"{field}.polygon[{j}]")
@@ -251,7 +245,37 @@ class _Plan:
                         "lon_deg": self.number(pair[1], f"{field}.polygon[{j}][1]"),
                     }
                 )
-            out["geofence"] = vertices
+            shapes.append({"inclusion": self.inclusion(poly, field), "polygon": vertices})
+            self.fence_fields.append(field)
+        for k, raw in enumerate(circles):
+            field = f"geoFence.circles[{k}]"
+            item = self.mapping(raw, field)
+            circle = self.mapping(item.get("circle"), f"{field}.circle")
+            centre = self.array(circle.get("center"), f"{field}.circle.center")
+            if len(centre) < 2:
+                raise self.fail(f"{field}.circle.center", "expected [lat, lon]")
+            shapes.append(
+                {
+                    "inclusion": self.inclusion(item, field),
+                    "center": {
+                        "lat_deg": self.number(centre[0], f"{field}.circle.center[0]"),
+                        "lon_deg": self.number(centre[1], f"{field}.circle.center[1]"),
+                    },
+                    "radius_m": self.number(circle.get("radius"), f"{field}.circle.radius"),
+                }
+            )
+            self.fence_fields.append(field)
+        if len(shapes) == 1 and "polygon" in shapes[0] and shapes[0]["inclusion"]:
+            self.fence_index = 0
+            out["geofence"] = shapes[0]["polygon"]
+        elif shapes:
+            out["fences"] = shapes
+
+    def inclusion(self, item: dict[str, Any], field: str) -> bool:
+        value = item.get("inclusion")
+        if not isinstance(value, bool):
+            raise self.fail(f"{field}.inclusion", f"expected true or false, got {value!r}")
+        return value
 
     def alias(self, name: str) -> str:
         """Name a converted field after where it came from in the .plan."""
@@ -263,6 +287,10 @@ class _Plan:
         if loc[:1] == ("geofence",) and self.fence_index is not None:
             rest = field_path(("polygon", *loc[1:]))
             return f"geoFence.polygons[{self.fence_index}].{rest} ({name})"
+        if loc[:1] == ("fences",) and len(loc) > 1 and isinstance(loc[1], int):
+            k = loc[1]
+            if k < len(self.fence_fields):
+                return f"{self.fence_fields[k]} ({name})"
         plan_names = {
             "cruise_speed_m_s": "mission.hoverSpeed",
             "v_max_m_s": "mission.hoverSpeed",

@@ -38,6 +38,8 @@ from pydantic import (
 from pydantic_core import PydanticCustomError
 
 from coaa_offboard.core import params as core_params
+from coaa_offboard.core.fence import DEFAULT_MARGIN_M as DEFAULT_FENCE_MARGIN_M
+from coaa_offboard.core.fence import Fence, FenceCircle, FencePolygon
 from coaa_offboard.errors import MissionError
 from coaa_offboard.mission.geo import (
     geodetic_to_ned,
@@ -216,6 +218,59 @@ Vertex = Annotated[
         custom_error_type="point_kind",
         custom_error_message="expected north_m and east_m (frame local_ned) "
         "or lat_deg and lon_deg (frame geodetic)",
+    ),
+]
+
+
+FenceAction = Literal["hold", "return", "land"]
+
+
+class FencePolygonSpec(BaseModel):
+    """A fence polygon (``fences:`` item with ``polygon``): inclusion or exclusion."""
+
+    model_config = _CONFIG
+    name: str | None = _name_field()
+    inclusion: bool = Field(
+        description="true: the vehicle must stay inside; false: it must stay outside."
+    )
+    polygon: list[Vertex] = Field(
+        min_length=3, description="Vertices in the mission's frame (a simple polygon)."
+    )
+
+
+class FenceCircleSpec(BaseModel):
+    """A fence circle (``fences:`` item with ``center``): inclusion or exclusion."""
+
+    model_config = _CONFIG
+    name: str | None = _name_field()
+    inclusion: bool = Field(
+        description="true: the vehicle must stay inside; false: it must stay outside."
+    )
+    center: Vertex = Field(description="Centre in the mission's frame.")
+    radius_m: float = Field(gt=0.0, le=MAX_RANGE_M, description="Radius [m].")
+
+
+def _fence_kind(value: Any) -> str | None:
+    if isinstance(value, dict):
+        if "polygon" in value:
+            return "polygon"
+        if "center" in value or "radius_m" in value:
+            return "circle"
+        return None
+    if isinstance(value, FencePolygonSpec):
+        return "polygon"
+    if isinstance(value, FenceCircleSpec):
+        return "circle"
+    return None
+
+
+FenceShape = Annotated[
+    Annotated[FencePolygonSpec, Tag("polygon")] | Annotated[FenceCircleSpec, Tag("circle")],
+    Discriminator(
+        _fence_kind,
+        custom_error_type="fence_kind",
+        custom_error_message="expected a polygon (inclusion, polygon) or a circle "
+        "(inclusion, center, radius_m)",
     ),
 ]
 
@@ -598,6 +653,25 @@ class Mission(BaseModel):
         description="Inclusion polygon in the mission's frame; every waypoint and the "
         "take-off point must lie inside.",
     )
+    fences: list[FenceShape] | None = Field(
+        default=None,
+        min_length=1,
+        description="Inclusion and exclusion polygons and circles in the mission's frame; "
+        "every waypoint and the take-off point must lie inside every inclusion and outside "
+        "every exclusion (and inside geofence, which is one more inclusion polygon). The "
+        "planner treats their edges as walls.",
+    )
+    fence_margin_m: float = Field(
+        default=DEFAULT_FENCE_MARGIN_M,
+        ge=0.0,
+        le=100.0,
+        description="The planner keeps the vehicle's centre this far inside the fences "
+        "(geofence and fences) [m].",
+    )
+    fence_action: FenceAction = Field(
+        default="hold",
+        description="What to do when the vehicle is found outside a fence in flight.",
+    )
     end_action: Literal["land", "hold", "rtl"] = Field(
         default="land", description="What to do at the target."
     )
@@ -639,6 +713,7 @@ class Mission(BaseModel):
         self._check_frames()
         self._check_range()
         self._check_geofence()
+        self._check_fences()
         return self
 
     def _check_frames(self) -> None:
@@ -651,6 +726,16 @@ class Mission(BaseModel):
         for k, v in enumerate(self.geofence or ()):
             if not isinstance(v, want_v):
                 raise rule_error(f"geofence[{k}]", f"expected {keys} (frame {self.frame})")
+        for k, item in enumerate(self.fences or ()):
+            points = item.polygon if isinstance(item, FencePolygonSpec) else [item.center]
+            for j, v in enumerate(points):
+                if not isinstance(v, want_v):
+                    where = (
+                        f"fences[{k}].polygon[{j}]"
+                        if isinstance(item, FencePolygonSpec)
+                        else f"fences[{k}].center"
+                    )
+                    raise rule_error(where, f"expected {keys} (frame {self.frame})")
 
     @property
     def planning_origin(self) -> GeoPoint | None:
@@ -726,6 +811,94 @@ class Mission(BaseModel):
         if self.home is not None and not point_in_polygon((0.0, 0.0), fence):
             raise rule_error("geofence", "expected home inside the geofence")
 
+    def _fence_shapes(
+        self, ref: Origin | None
+    ) -> list[tuple[str, bool, FencePolygon | FenceCircle]]:
+        """Every fence shape in local NED about ``ref``: (field, inclusion, shape), the
+        shape named after its field (and its ``name``)."""
+        out: list[tuple[str, bool, FencePolygon | FenceCircle]] = []
+        geofence = self._fence_ned(ref)
+        if geofence is not None:
+            out.append(("geofence", True, FencePolygon(tuple(geofence), name="geofence")))
+        for k, item in enumerate(self.fences or ()):
+            where = f"fences[{k}]"
+            label = where + (f" ({item.name!r})" if item.name else "")
+            if isinstance(item, FencePolygonSpec):
+                vertices = tuple(_to_ned(v, ref) for v in item.polygon)
+                out.append((where, item.inclusion, FencePolygon(vertices, name=label)))
+            else:
+                centre = _to_ned(item.center, ref)
+                out.append((where, item.inclusion, FenceCircle(centre, item.radius_m, label)))
+        return out
+
+    def _check_fences(self) -> None:
+        """Shapes well formed and in range; waypoints and take-off point on the right side
+        of every ``fences`` shape (the geofence has its own messages, _check_geofence)."""
+        if not self.fences:
+            return
+        ref = self._reference() if self.frame == "geodetic" else None
+        shapes = self._fence_shapes(ref)
+        origin = "the take-off point" if self.frame == "local_ned" else "the reference point"
+        for where, _, shape in shapes:
+            if where == "geofence":
+                continue
+            if isinstance(shape, FencePolygon):
+                for j, (n, e) in enumerate(shape.vertices_ne_m):
+                    d = math.hypot(n, e)
+                    if d > MAX_RANGE_M:
+                        raise rule_error(
+                            f"{where}.polygon[{j}]",
+                            f"expected within {MAX_RANGE_M:.0f} m of {origin}, got {d:.0f} m",
+                        )
+                crossing = polygon_self_intersection(shape.vertices_ne_m)
+                if crossing is not None:
+                    a, b = crossing
+                    m = len(shape.vertices_ne_m)
+                    raise rule_error(
+                        f"{where}.polygon",
+                        f"expected a simple polygon, but edges {a}-{(a + 1) % m} and "
+                        f"{b}-{(b + 1) % m} cross",
+                    )
+                if polygon_area_m2(shape.vertices_ne_m) < 1.0:
+                    raise rule_error(
+                        f"{where}.polygon", "expected a polygon enclosing at least 1 m^2"
+                    )
+            else:
+                d = math.hypot(*shape.center_ne_m)
+                if d > MAX_RANGE_M:
+                    raise rule_error(
+                        f"{where}.center",
+                        f"expected within {MAX_RANGE_M:.0f} m of {origin}, got {d:.0f} m",
+                    )
+        points = self._points_ned(ref)
+        for where, inclusion, shape in shapes:
+            if where == "geofence":
+                continue
+            fence = Fence(
+                inclusion_polygons=(shape,) if isinstance(shape, FencePolygon) else (),
+                inclusion_circles=(shape,) if isinstance(shape, FenceCircle) else (),
+            )
+            kind = "polygon" if isinstance(shape, FencePolygon) else "circle"
+            kind = ("inclusion " if inclusion else "exclusion ") + kind
+            for k, (n, e) in enumerate(points):
+                s = fence.signed_distance_m(n, e)
+                if inclusion and s < 0.0:
+                    raise rule_error(
+                        f"waypoints[{k}]",
+                        f"expected inside {shape.name} ({kind}), got {-s:.1f} m outside it",
+                    )
+                if not inclusion and s > 0.0:
+                    raise rule_error(
+                        f"waypoints[{k}]",
+                        f"expected outside {shape.name} ({kind}), got {s:.1f} m inside it",
+                    )
+            if self.frame == "local_ned" or self.home is not None:
+                what = "the take-off point (north 0, east 0)" if self.home is None else "home"
+                s = fence.signed_distance_m(0.0, 0.0)
+                if (inclusion and s < 0.0) or (not inclusion and s > 0.0):
+                    side = "inside" if inclusion else "outside"
+                    raise rule_error(where, f"expected {what} {side} this {kind}")
+
     # --- for the executor ---------------------------------------------------------------
 
     def resolved_waypoints(self, origin: Origin | None = None) -> tuple[ResolvedWaypoint, ...]:
@@ -768,6 +941,23 @@ class Mission(BaseModel):
         fence = self._fence_ned(self._origin(origin))
         assert fence is not None
         return tuple(fence)
+
+    def fence(self, origin: Origin | None = None) -> Fence | None:
+        """Every fence (``geofence`` and ``fences``) in local NED [m] about ``origin`` (as in
+        :meth:`resolved_waypoints`), with ``fence_margin_m``; None when the mission has none.
+        """
+        if self.geofence is None and not self.fences:
+            return None
+        shapes = self._fence_shapes(self._origin(origin))
+        polygons = [(inc, s) for _, inc, s in shapes if isinstance(s, FencePolygon)]
+        circles = [(inc, s) for _, inc, s in shapes if isinstance(s, FenceCircle)]
+        return Fence(
+            inclusion_polygons=tuple(s for inc, s in polygons if inc),
+            exclusion_polygons=tuple(s for inc, s in polygons if not inc),
+            inclusion_circles=tuple(s for inc, s in circles if inc),
+            exclusion_circles=tuple(s for inc, s in circles if not inc),
+            margin_m=self.fence_margin_m,
+        )
 
     def _origin(self, origin: Origin | None) -> Origin | None:
         if self.frame == "local_ned":

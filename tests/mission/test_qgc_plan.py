@@ -145,11 +145,57 @@ def test_terrain_frame_is_rejected(tmp_path: Path) -> None:
     assert ": mission.items[1].frame: unsupported altitude frame 10; expected 3" in msg
 
 
-def test_exclusion_polygon_is_rejected(tmp_path: Path) -> None:
+def test_exclusion_polygon_and_circles_import_as_fences(tmp_path: Path) -> None:
     data = plan()
-    data["geoFence"]["polygons"][0]["inclusion"] = False
+    # A pond east of the route (exclusion polygon, ~N 40..50, E 40..50 about home), a tree
+    # disc (exclusion circle) and an inclusion circle round the whole estate.
+    pond = [(40.0, 40.0), (50.0, 40.0), (50.0, 50.0), (40.0, 50.0)]
+    from coaa_offboard.mission.geo import ned_to_geodetic
+
+    pond_ll = [list(ned_to_geodetic(n, e, *HOME)) for n, e in pond]
+    data["geoFence"]["polygons"].append({"inclusion": False, "polygon": pond_ll, "version": 1})
+    tree = list(ned_to_geodetic(10.0, 30.0, *HOME))
+    whole = list(ned_to_geodetic(45.0, 45.0, *HOME))
+    data["geoFence"]["circles"] = [
+        {"circle": {"center": tree, "radius": 3.0}, "inclusion": False, "version": 1},
+        {"circle": {"center": whole, "radius": 90.0}, "inclusion": True, "version": 1},
+    ]
+    m = load_mission(write(tmp_path, data))
+    assert m.geofence is None and m.fences is not None and len(m.fences) == 4
+    fence = m.fence()
+    assert fence is not None
+    assert len(fence.inclusion_polygons) == 1 and len(fence.exclusion_polygons) == 1
+    assert len(fence.exclusion_circles) == 1 and len(fence.inclusion_circles) == 1
+    assert fence.exclusion_circles[0].radius_m == 3.0
+    assert fence.exclusion_circles[0].center_ne_m == pytest.approx((10.0, 30.0), abs=0.01)
+    assert fence.exclusion_polygons[0].vertices_ne_m[2] == pytest.approx((50.0, 50.0), abs=0.01)
+    assert not fence.contains(45.0, 45.0)  # in the pond
+    assert not fence.contains(10.0, 31.0)  # in the tree disc
+    assert fence.contains(20.0, 20.0)
+    assert not fence.contains(-3.0, 100.0)  # inside the polygon, outside the big circle
+
+
+def test_waypoint_in_a_plan_exclusion_circle_names_the_plan_field(tmp_path: Path) -> None:
+    data = plan()
+    wp = data["mission"]["items"][2]["params"]
+    data["geoFence"]["circles"] = [
+        {"circle": {"center": [wp[4], wp[5]], "radius": 5.0}, "inclusion": False, "version": 1}
+    ]
+    path = write(tmp_path, data)
+    msg = error_of(path)
+    assert msg.startswith(f"{path}: mission.items[2] (waypoints[1]): expected outside fences[1]")
+    assert "(exclusion circle), got 5.0 m inside it" in msg
+
+
+def test_plan_fence_without_inclusion_flag_is_an_error(tmp_path: Path) -> None:
+    data = plan()
+    del data["geoFence"]["polygons"][0]["inclusion"]
     msg = error_of(write(tmp_path, data))
-    assert ": geoFence.polygons[0].inclusion: unsupported exclusion polygon" in msg
+    assert ": geoFence.polygons[0].inclusion: expected true or false, got None" in msg
+    data = plan()
+    data["geoFence"]["circles"] = [{"circle": {"center": [47.39], "radius": 3}, "inclusion": True}]
+    msg = error_of(write(tmp_path, data))
+    assert ": geoFence.circles[0].circle.center: expected [lat, lon]" in msg
 
 
 def test_waypoint_outside_plan_fence_names_the_item(tmp_path: Path) -> None:
