@@ -128,9 +128,10 @@ class Autopilot(Protocol):
 
     async def return_to_launch(self) -> None: ...
 
-    def emergency_hold(self) -> None:
-        """Thread-safe, non-blocking: replace the setpoint stream with a position hold at the
-        current estimated position (called by the watchdog thread)."""
+    def emergency_hold(self, setpoint: OffboardSetpoint | None = None) -> None:
+        """Thread-safe, non-blocking: replace the setpoint stream with a position hold,
+        ``setpoint`` if given, else at the current estimated position (called by the
+        watchdog thread)."""
 
     def statustexts_since(self, index: int) -> list[str]:
         """STATUSTEXTs received after the first ``index`` ones."""
@@ -525,11 +526,15 @@ class MavsdkAutopilot:
             "battery_v": float(bat.voltage_v),
         }
 
-    def emergency_hold(self) -> None:
+    def emergency_hold(self, setpoint: OffboardSetpoint | None = None) -> None:
         from mavsdk.plugins.offboard import PositionNedYaw
 
-        tel = self._telemetry_plugin._plugin  # the native plugin behind the async wrapper
-        off = self._offboard._plugin
+        off = self._offboard._plugin  # the native plugin behind the async wrapper
+        if setpoint is not None:
+            n, e, d = setpoint.position_ned_m
+            off.set_position_ned(PositionNedYaw(n, e, d, setpoint.yaw_deg))
+            return
+        tel = self._telemetry_plugin._plugin
         pv = tel.position_velocity_ned()
         with self._hold_lock:
             yaw, down = self._hold_yaw_deg, self._hold_down_m

@@ -251,6 +251,7 @@ async def run_flight(
                 # The handlers stay until the loop closes: a signal while the outputs below are
                 # written asks a finished flight to stop, which is nothing (Python's default
                 # handler would raise in the middle of summary.json instead).
+                executor.close()  # the watchdog holds until here if the hand-over failed
                 with contextlib.suppress(Exception):
                     await executor.autopilot.close()
         extra: dict[str, Any] = {

@@ -61,7 +61,7 @@ from coaa_offboard.core.planner import (
 )
 from coaa_offboard.core.posehistory import PoseHistory
 from coaa_offboard.core.scan import Scan
-from coaa_offboard.core.setpoints import AnchorShaper, BrakeShaper
+from coaa_offboard.core.setpoints import PX4_MPC_XY_P, AnchorShaper, BrakeShaper
 from coaa_offboard.errors import (
     ArmingDenied,
     ConnectionTimeout,
@@ -118,6 +118,11 @@ class StepTimeout(FlightError):
     """A state of the machine did not finish within its timeout."""
 
 
+class InternalFault(FlightError):
+    """The app itself failed in flight (a planner or A* exception, a bug): the executor
+    held the vehicle and switched to HOLD."""
+
+
 EXIT_REASONS: dict[type[BaseException], str] = {
     ConnectionTimeout: "connection_timeout",
     PreflightError: "preflight_failed",
@@ -133,6 +138,7 @@ EXIT_REASONS: dict[type[BaseException], str] = {
     LoopFrozen: "loop_frozen",
     Interrupted: "interrupted",
     StepTimeout: "timeout",
+    InternalFault: "internal_error",
 }
 
 
@@ -265,11 +271,64 @@ class NullRecorder:
         pass
 
 
+class GuardedRecorder:
+    """A recorder that cannot take the flight down: the first exception it raises (a full
+    disk, a closed file, a bug) is logged once and kept in :attr:`error`, and the recorder
+    is left out from then on. The flight goes on: a lost log must not cost the vehicle its
+    commands (the summary says the log is incomplete)."""
+
+    def __init__(self, inner: FlightRecorder, name: str = "recorder") -> None:
+        self.inner = inner
+        self.name = name
+        self.error: BaseException | None = None
+
+    def _call(self, method: str, *args: Any, **kwargs: Any) -> None:
+        if self.error is not None:
+            return
+        try:
+            getattr(self.inner, method)(*args, **kwargs)
+        except Exception as exc:
+            self.error = exc
+            _log.error("%s failed, recording no more of this flight: %s", self.name, exc)
+
+    def event(self, now_s: float, name: str, **fields: Any) -> None:
+        self._call("event", now_s, name, **fields)
+
+    def state(self, now_s: float, state: State) -> None:
+        self._call("state", now_s, state)
+
+    def telemetry(self, now_s: float, tel: Telemetry) -> None:
+        self._call("telemetry", now_s, tel)
+
+    def command(
+        self,
+        now_s: float,
+        setpoint: OffboardSetpoint,
+        fresh: bool,
+        *,
+        scan: ScanStamp | None = None,
+        hold: str = "",
+    ) -> None:
+        self._call("command", now_s, setpoint, fresh, scan=scan, hold=hold)
+
+    def planner(self, now_s: float, out: PlannerOutput, *, scan: ScanStamp | None = None) -> None:
+        self._call("planner", now_s, out, scan=scan)
+
+
 class TeeRecorder:
-    """Report to several recorders in turn (the flight log and Zenoh telemetry)."""
+    """Report to several recorders in turn (the flight log and Zenoh telemetry), each
+    guarded (:class:`GuardedRecorder`): one that fails drops out, the others go on."""
 
     def __init__(self, *recorders: FlightRecorder) -> None:
-        self.recorders = recorders
+        self.recorders = tuple(
+            r if isinstance(r, GuardedRecorder) else GuardedRecorder(r, type(r).__name__)
+            for r in recorders
+        )
+
+    @property
+    def errors(self) -> list[tuple[str, BaseException]]:
+        """``(name, exception)`` of each recorder that failed."""
+        return [(r.name, r.error) for r in self.recorders if r.error is not None]
 
     def event(self, now_s: float, name: str, **fields: Any) -> None:
         for r in self.recorders:
@@ -517,7 +576,9 @@ class Executor:
         self.scans = scans
         self.config = config
         self.clock: Clock = clock if clock is not None else MonotonicClock()
-        self.recorder: FlightRecorder = recorder if recorder is not None else NullRecorder()
+        self.recorder = GuardedRecorder(
+            recorder if recorder is not None else NullRecorder(), "flight recorder"
+        )
         self.watchdog: CommandWatchdog | None = (
             CommandWatchdog(config.watchdog_deadline_s, self._watchdog_hold, clock=watchdog_clock)
             if watchdog
@@ -552,6 +613,14 @@ class Executor:
         self.exit_reason: str | None = None
         self._out_scan: ScanStamp | None = None
         self.tick_trace: list[tuple[float, float, float, float, float]] = []
+        self._commanding = False
+        """True from the first setpoint until the vehicle is handed over (HOLD/LAND/RTL
+        confirmed, or the pilot took it): while True, the app's setpoint is what PX4 flies."""
+        self._last_sp: OffboardSetpoint | None = None
+        self._exit_hold: OffboardSetpoint | None = None
+        self._exit_action: Action = "hold"
+        self.exit_hold_s: float | None = None
+        """Clock time of the hold sent on the way out of an error (None: none was needed)."""
 
     # ------------------------------------------------------------------ public
     def request_stop(self, reason: str = "stop requested") -> None:
@@ -566,26 +635,110 @@ class Executor:
         return list(self._send_times)
 
     async def run(self) -> FlightResult:
-        """Fly; returns how it ended (never raises a FlightError)."""
+        """Fly; returns how it ended (never raises a FlightError, nor any other error of
+        the flight: a planner or A* exception ends it as ``internal_error``).
+
+        Every way out of the air ends in a hold: when an error leaves the app commanding
+        in OFFBOARD (a lost link, a step timeout, an exception anywhere in the flight),
+        :meth:`_safe_exit` brakes the vehicle to rest (or, with stale telemetry, holds where
+        the last command was taking it) and switches to HOLD. If that switch cannot be
+        confirmed, the command watchdog stays armed, holding, until :meth:`close`."""
         if self.watchdog is not None:
             self.watchdog.start()
         error: BaseException | None = None
         try:
-            async with asyncio.TaskGroup() as tg:
-                try:
-                    await self._fly(tg)
-                finally:
-                    for task in self._tasks:  # telemetry and replans end with the flight
-                        task.cancel()
-        except* (FlightError, SensorError) as group:
-            error = group.exceptions[0]
+            try:
+                async with asyncio.TaskGroup() as tg:
+                    try:
+                        await self._fly(tg)
+                    finally:
+                        for task in self._tasks:  # telemetry and replans end with the flight
+                            task.cancel()
+            except* (FlightError, SensorError) as group:
+                error = group.exceptions[0]
+            except* Exception as group:
+                exc = group.exceptions[0]
+                _log.error("internal error in %s", self.state.value, exc_info=exc)
+                fault = InternalFault(
+                    f"internal error ({type(exc).__name__}: {exc}); holding position, "
+                    "switching to HOLD"
+                )
+                fault.__cause__ = exc
+                error = error if error is not None else fault
+            if error is not None and self._commanding:
+                await self._safe_exit(error)
         finally:
-            if self.watchdog is not None:
+            # Cancelled, or the safe exit itself failed: never leave a moving setpoint.
+            if self._commanding and (self._last_sp is None or not self._last_sp.hold):
+                self._send_exit_hold(self.autopilot.telemetry())
+            if self.watchdog is not None and not self._commanding:
                 self.watchdog.disarm()
-                self.watchdog.stop()
             self._planner_pool.shutdown(wait=False, cancel_futures=True)
             self._astar_pool.shutdown(wait=False, cancel_futures=True)
         return self._result(error)
+
+    def close(self) -> None:
+        """Stop the command watchdog (call just before the autopilot link closes)."""
+        if self.watchdog is not None:
+            self.watchdog.disarm()
+            self.watchdog.stop()
+
+    async def _safe_exit(self, error: BaseException) -> None:
+        """The flight ended in an error while the app was commanding: hold the vehicle and
+        hand it to HOLD. Fresh telemetry: brake to rest (:meth:`_settle`, as a stop does).
+        Stale telemetry (a lost link): one hold where the last command was taking the
+        vehicle, then HOLD if the link takes the command."""
+        tel = self.autopilot.telemetry()
+        now = self.clock.now()
+        fresh = tel.updated_s is not None and now - tel.updated_s <= self.config.link_timeout_s
+        self.exit_hold_s = now
+        self.recorder.event(
+            now,
+            "safe_exit",
+            reason=exit_reason_of(error),
+            telemetry="fresh" if fresh else "stale",
+            mode=tel.mode.value,
+        )
+        held = (
+            self._last_sp is not None
+            and self._last_sp.hold
+            and math.hypot(*tel.velocity_ned_m_s[:2]) < self.config.rest_speed_m_s
+        )  # already holding (no scans, planner stall) and slow: no need to brake first
+        if fresh and tel.mode is Mode.OFFBOARD and not held:
+            try:
+                async with asyncio.timeout(self.config.settle_timeout_s + 1.0):
+                    await self._settle(tel, "abort")
+            except (FlightError, TimeoutError) as exc:  # the link or the mode went meanwhile
+                _log.warning("braking after %s ended early: %s", exit_reason_of(error), exc)
+        if not self._commanding:
+            return  # the pilot (or a failsafe) took the vehicle while it braked
+        if self._last_sp is None or not self._last_sp.hold:
+            self._send_exit_hold(self.autopilot.telemetry())
+        await self._switch(self._exit_action)
+
+    def _send_exit_hold(self, tel: Telemetry) -> None:
+        """One position hold, no feed-forward: with fresh telemetry at the vehicle; with
+        stale telemetry where the last command was taking it (the rest point
+        ``anchor + v_ff / MPC_XY_P`` of PX4's position loop: a hold at a position seconds
+        old would fly the vehicle back over ground it has left). It stays the last command
+        (the watchdog re-sends it)."""
+        now = self.clock.now()
+        fresh = tel.updated_s is not None and now - tel.updated_s <= self.config.link_timeout_s
+        last = self._last_sp
+        if fresh or last is None:
+            self._hold_point = None
+            sp = self._hold_here(tel, "abort")
+        else:
+            n, e, _ = last.position_ned_m
+            if last.velocity_ned_m_s is not None:
+                n += last.velocity_ned_m_s[0] / PX4_MPC_XY_P
+                e += last.velocity_ned_m_s[1] / PX4_MPC_XY_P
+            self._hold_point = (n, e)
+            sp = self._hold_here(tel, "abort")
+        self._exit_hold = sp
+        if self.exit_hold_s is None:
+            self.exit_hold_s = now
+        self._send_now(sp)
 
     # ------------------------------------------------------------------ states
     def _enter(self, state: State) -> None:
@@ -626,7 +779,10 @@ class Executor:
         self._yaw_deg = tel.yaw_deg
         n, e, _ = tel.position_ned_m
         self._hold_point = (n, e)
-        await self.autopilot.send_setpoint(hold_setpoint(n, e, self._down_m, self._yaw_deg))
+        first = hold_setpoint(n, e, self._down_m, self._yaw_deg)
+        self._commanding = True  # from here on an error must end in a hold
+        self._last_sp = first
+        await self.autopilot.send_setpoint(first)
 
         self._enter(State.OFFBOARD_START)
         texts_before = len(self.autopilot.statustexts_since(0))
@@ -688,9 +844,8 @@ class Executor:
         action."""
         cfg = self.config
         await self._settle(self.autopilot.telemetry(), "done")
-        if self.watchdog is not None:
-            self.watchdog.disarm()
         await self.autopilot.hold()
+        self._handed_over()
         if action == "hold":
             return
         if action == "land":
@@ -846,8 +1001,10 @@ class Executor:
             await self.clock.sleep(0.05)
 
     def _watchdog_hold(self) -> None:
-        """Watchdog thread: the loop missed its deadline."""
-        self.autopilot.emergency_hold()
+        """Watchdog thread: the loop missed its deadline (or, after an exit whose switch to
+        HOLD failed, nothing commands any more): hold at the exit hold if one was sent,
+        else at the current estimate."""
+        self.autopilot.emergency_hold(self._exit_hold)
 
     # ------------------------------------------------------------------ FOLLOW
     async def _send(self, sp: OffboardSetpoint) -> None:
@@ -857,6 +1014,7 @@ class Executor:
     def _send_now(self, sp: OffboardSetpoint) -> None:
         """Send a fresh command and feed the watchdog (no await: nothing can run between)."""
         self.autopilot.send_setpoint_nowait(sp)
+        self._last_sp = sp
         now = self.clock.now()
         if self.watchdog is not None:
             self.watchdog.feed()
@@ -1081,13 +1239,13 @@ class Executor:
         if tel.updated_s is None or now - tel.updated_s > self.config.link_timeout_s:
             age = math.inf if tel.updated_s is None else now - tel.updated_s
             raise LinkLost(
-                f"no telemetry for {age:.1f} s: MAVLink link lost; once setpoints stop "
-                "reaching PX4, its offboard-loss failsafe (COM_OBL_RC_ACT, checked at "
-                "PREFLIGHT) is in charge"
+                f"no telemetry for {age:.1f} s: MAVLink link lost; holding where the last "
+                "command was taking the vehicle and asking for HOLD; if setpoints no longer "
+                "reach PX4 either, its offboard-loss failsafe (COM_OF_LOSS_T, then "
+                "COM_OBL_RC_ACT, checked at PREFLIGHT) takes over"
             )
         if tel.mode is not Mode.OFFBOARD:
-            if self.watchdog is not None:
-                self.watchdog.disarm()
+            self._handed_over()
             raise ModeTakenAway(
                 f"the vehicle left OFFBOARD (now {tel.mode.value.upper()}), by the pilot or a "
                 "failsafe; not fighting it: no more commands"
@@ -1096,27 +1254,32 @@ class Executor:
     async def _abort_hold(
         self, tel: Telemetry, error: FlightError | SensorError, action: Action = "hold"
     ) -> None:
-        """Hold position, then the failsafe action, then raise ``error``."""
-        self._hold_point = None
-        await self._send(self._hold_here(tel, "abort"))
-        await self._switch(action)
+        """Abort the flight with ``error``; :meth:`_safe_exit` brakes the vehicle to rest,
+        holds, and then takes ``action`` (HOLD first either way)."""
+        self._exit_action = action
         raise error
 
     async def _switch(self, action: Action) -> None:
         """Leave OFFBOARD for HOLD, then LAND or RTL if asked: PX4 returns to the last mode
         it was switched to (not LAND or RTL) after landing, and a PX4 left in OFFBOARD
         will not arm again."""
-        if self.watchdog is not None:
-            self.watchdog.disarm()
         try:
             async with asyncio.timeout(3.0):
                 await self.autopilot.hold()
+                self._handed_over()
                 if action == "land":
                     await self.autopilot.land()
                 elif action == "rtl":
                     await self.autopilot.return_to_launch()
         except (TimeoutError, Exception) as exc:  # the error being raised matters more
             _log.warning("failsafe action %s failed: %s", action, exc)
+            self.recorder.event(self.clock.now(), "switch_failed", action=action, error=str(exc))
+
+    def _handed_over(self) -> None:
+        """PX4 took a mode change away from OFFBOARD: the app's setpoints no longer fly."""
+        self._commanding = False
+        if self.watchdog is not None:
+            self.watchdog.disarm()
 
     async def _settle(self, tel: Telemetry, why: str) -> bool:
         """Brake to rest with :class:`~coaa_offboard.core.setpoints.BrakeShaper` setpoints

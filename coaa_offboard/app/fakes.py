@@ -225,8 +225,13 @@ class FakeAutopilot:
         self._advance()
         self.mode = Mode.LAND
 
-    def emergency_hold(self) -> None:
+    def emergency_hold(self, setpoint: OffboardSetpoint | None = None) -> None:
+        """Counted; ``setpoint`` (when given) becomes what the vehicle flies, as MAVSDK's
+        re-send of it would make it (no time is advanced: this runs on the watchdog
+        thread)."""
         self.emergency_holds += 1
+        if setpoint is not None:
+            self.setpoint = setpoint
 
     def statustexts_since(self, index: int) -> list[str]:
         return self.texts[index:]

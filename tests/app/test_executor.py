@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import asyncio
+import dataclasses
 import threading
 from typing import Any
 
@@ -61,10 +62,13 @@ def _fly(
     wrap: Any = None,
     during: Any = None,
     end_action: str = "land",
+    watchdog: bool = False,
+    recorder: Any = None,
+    waypoints: str = WAYPOINTS,
 ) -> tuple[FlightResult, FakeAutopilot, Executor]:
     clock = FakeClock()
     ap = FakeAutopilot(clock, faults)
-    mission = make_mission(waypoints=WAYPOINTS, end_action=end_action)
+    mission = make_mission(waypoints=waypoints, end_action=end_action)
     planner: Any = make_mission_planner(mission, 20.0)
     if wrap is not None:
         planner = wrap(planner)
@@ -72,7 +76,7 @@ def _fly(
         clock, None if scans_silent_from_s is None else clock.now() + scans_silent_from_s
     )
     cfg = _config(end_action=mission.end_action, **(config or {}))
-    ex = Executor(ap, planner, scans, cfg, clock=clock, watchdog=False)
+    ex = Executor(ap, planner, scans, cfg, clock=clock, watchdog=watchdog, recorder=recorder)
 
     async def main() -> FlightResult:
         async with asyncio.TaskGroup() as tg:
@@ -80,7 +84,10 @@ def _fly(
                 tg.create_task(during(ex, ap, clock))
             return await ex.run()
 
-    result = asyncio.run(asyncio.wait_for(main(), 60.0))
+    try:
+        result = asyncio.run(asyncio.wait_for(main(), 60.0))
+    finally:
+        ex.close()
     return result, ap, ex
 
 
@@ -300,3 +307,168 @@ def test_config_validation() -> None:
         ExecutorConfig(altitude_m=3.0, rate_hz=80.0)
     with pytest.raises(ValueError, match="watchdog"):
         ExecutorConfig(altitude_m=3.0, rate_hz=5.0, watchdog_deadline_s=0.15)
+
+
+# -- every way out of FOLLOW ends in a hold (the watchdog on, as in flight) -----------------
+LONG_LEG = "  - {north_m: 60.0, east_m: 0.0}"
+
+
+def _moving(ex: Executor, ap: FakeAutopilot, speed_m_s: float = 2.5) -> bool:
+    return ex.state is State.FOLLOW and float(np.hypot(*ap.v[:2])) >= speed_m_s
+
+
+def _assert_held(ap: FakeAutopilot, ex: Executor, since_s: float) -> None:
+    """The last command is a position hold with no feed-forward, the vehicle came to rest
+    near it and PX4 was handed HOLD; the watchdog no longer watches (nothing commands)."""
+    _, last = ap.setpoints[-1]
+    assert last.hold and last.velocity_ned_m_s is None, last
+    assert ap.calls[-1] == "hold" and ap.mode is Mode.HOLD
+    assert float(np.hypot(*ap.v[:2])) < 0.3
+    assert ex.exit_hold_s is not None and ex.exit_hold_s >= since_s
+    after = [sp for t, sp in ap.setpoints if t > ex.exit_hold_s]
+    assert all(sp.hold for sp in after)  # braking setpoints only, none of the mission's
+
+
+class _FailingPlanner(_HangingPlanner):
+    """``step`` raises once ``fail`` is set."""
+
+    def __init__(self, inner: Any) -> None:
+        super().__init__(inner)
+        self.fail = threading.Event()
+
+    def step(
+        self, state: VehicleState2D, scan: Any, now_s: float, scan_pose: Any = None
+    ) -> PlannerOutput:
+        if self.fail.is_set():
+            raise ZeroDivisionError("planner bug")
+        return super().step(state, scan, now_s, scan_pose)
+
+
+def test_planner_exception_brakes_holds_and_hands_over_to_hold() -> None:
+    box: dict[str, Any] = {}
+
+    def wrap(p: Any) -> Any:
+        box["p"] = _FailingPlanner(p)
+        return box["p"]
+
+    async def fail_when_moving(ex: Executor, ap: FakeAutopilot, clock: FakeClock) -> None:
+        await _until(lambda: _moving(ex, ap))
+        box["t"], box["p0"] = clock.now(), ap.p[:2].copy()
+        box["p"].fail.set()
+
+    result, ap, ex = _fly(wrap=wrap, during=fail_when_moving, watchdog=True, waypoints=LONG_LEG)
+    assert result.exit_reason == "internal_error"
+    assert "ZeroDivisionError: planner bug" in result.message
+    _assert_held(ap, ex, box["t"])
+    assert float(np.hypot(*(ap.p[:2] - box["p0"]))) < 4.0
+
+
+class _BrokenReplan:
+    """A replan request whose solve raises (an A* or split-and-merge bug)."""
+
+    reason = "stuck"
+
+    def solve(self) -> Any:
+        raise IndexError("A* bug")
+
+
+class _BrokenAStarPlanner(_HangingPlanner):
+    """Asks for one replan, which fails, once the vehicle flies at 2.5 m/s."""
+
+    asked = False
+
+    def step(
+        self, state: VehicleState2D, scan: Any, now_s: float, scan_pose: Any = None
+    ) -> PlannerOutput:
+        out = super().step(state, scan, now_s, scan_pose)
+        if not self.asked and float(np.hypot(*state.velocity_ne_m_s)) >= 2.5:
+            self.asked = True
+            return dataclasses.replace(out, replan=_BrokenReplan())  # type: ignore[arg-type]
+        return out
+
+
+def test_astar_task_exception_brakes_holds_and_hands_over_to_hold() -> None:
+    result, ap, ex = _fly(wrap=_BrokenAStarPlanner, watchdog=True, waypoints=LONG_LEG)
+    assert result.exit_reason == "internal_error", result.message
+    assert "IndexError: A* bug" in result.message
+    _assert_held(ap, ex, 1000.0)
+
+
+def test_mission_timeout_brakes_holds_and_hands_over_to_hold() -> None:
+    far = "  - {north_m: 400.0, east_m: 0.0}"  # 100 s of virtual flight: seconds of real time
+    result, ap, ex = _fly(config={"follow_timeout_s": 0.6}, watchdog=True, waypoints=far)
+    assert result.exit_reason == "timeout"
+    # (state timeouts run on the event loop's clock: 0.6 s real is many virtual seconds)
+    assert "mission did not finish within 1 s" in result.message
+    assert "land" not in ap.calls
+    assert (
+        max(
+            float(np.hypot(*sp.velocity_ned_m_s[:2]))
+            for _, sp in ap.setpoints
+            if sp.velocity_ned_m_s is not None
+        )
+        > 2.0
+    )  # it was under way
+    _assert_held(ap, ex, 1000.0)
+
+
+def test_link_loss_holds_where_the_last_command_led_and_asks_for_hold() -> None:
+    marks: dict[str, Any] = {}
+
+    async def watch(ex: Executor, ap: FakeAutopilot, clock: FakeClock) -> None:
+        await _until(lambda: ex.state is State.FOLLOW)
+        await _until(lambda: ex.exit_hold_s is not None)
+        marks["p"] = ap.p[:2].copy()
+
+    result, ap, _ = _fly(
+        FakeFaults(link_lost_after_s=3.0), during=watch, watchdog=True, waypoints=LONG_LEG
+    )
+    assert result.exit_reason == "link_lost"
+    assert "holding where the last command was taking the vehicle" in result.message
+    _, last = ap.setpoints[-1]
+    assert last.hold and last.velocity_ned_m_s is None
+    assert ap.calls[-1] == "hold" and ap.mode is Mode.HOLD
+    # The hold is ahead of where the vehicle was when the link went, at the rest point of
+    # the last moving command: no flying back over the ground it had left.
+    assert last.position_ned_m[0] >= marks["p"][0] - 0.5
+
+
+def test_cancelled_flight_leaves_a_hold_as_the_last_command() -> None:
+    seen: dict[str, Any] = {}
+
+    async def cancel_when_moving(ex: Executor, ap: FakeAutopilot, clock: FakeClock) -> None:
+        await _until(lambda: _moving(ex, ap))
+        seen["ap"] = ap
+        for task in asyncio.all_tasks():
+            if task.get_coro().__name__ == "main":  # type: ignore[union-attr]
+                task.cancel()
+
+    with pytest.raises(asyncio.CancelledError):
+        _fly(during=cancel_when_moving, watchdog=True, waypoints=LONG_LEG)
+    _, last = seen["ap"].setpoints[-1]
+    assert last.hold and last.velocity_ned_m_s is None
+
+
+class _DiskFull:
+    """A flight recorder whose disk fills up after ``ok`` writes."""
+
+    def __init__(self, ok: int) -> None:
+        self.ok = ok
+        self.writes = 0
+
+    def __getattr__(self, name: str) -> Any:
+        def write(*args: Any, **kwargs: Any) -> None:
+            self.writes += 1
+            if self.writes > self.ok:
+                raise OSError(28, "No space left on device")
+
+        return write
+
+
+def test_a_failing_flight_log_costs_the_log_not_the_flight() -> None:
+    rec = _DiskFull(ok=200)
+    result, ap, ex = _fly(watchdog=True, recorder=rec)
+    assert result.ok, result.message
+    assert ap.calls[-2:] == ["hold", "land"]
+    assert isinstance(ex.recorder.error, OSError)
+    assert rec.writes == 201  # tried once more, then left out
