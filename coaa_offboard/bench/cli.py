@@ -14,6 +14,8 @@ Subcommands::
     coaa-bench report [--out FILE] [--figures DIR] [--quick]
                                                   regenerate docs/benchmarks.md from runs
     coaa-bench fleet [--vehicles 1,2,4,8,10] [--duration-s 40] [--json]  fleet on one Zenoh router
+    coaa-bench faults [--px4-dir DIR] [--only NAMES] [--json]
+                                                  the fault matrix (mock, or PX4 SITL)
     coaa-bench soak [--minutes 30] [--json]       RSS, files, threads, misses over missions
 """
 
@@ -34,6 +36,7 @@ _SUBCOMMANDS = {
     "phase1": ("coaa_offboard.bench.phase1_bench", "factory twice (prior map), estate route"),
     "report": ("coaa_offboard.bench.report", "regenerate docs/benchmarks.md from runs"),
     "fleet": ("coaa_offboard.bench.fleet_bench", "N simulated vehicles on one Zenoh network"),
+    "faults": ("coaa_offboard.bench.faults_bench", "the fault matrix, on the mock or PX4 SITL"),
     "soak": ("coaa_offboard.bench.soak_bench", "missions for M minutes in one app process"),
 }
 

@@ -14,6 +14,11 @@ one synchronised to it, can compare it with its own clock (docs/zenoh.md, *Times
 Frames: the vehicle's local NED origin is the take-off point, which the mission files put at
 the world's ``start``; the world frame is therefore ``vehicle NED + world.start``.
 
+Faults (``coaa-bench faults``): :meth:`RangefinderNode.pause` silences the sensor,
+:meth:`RangefinderNode.set_fault` makes it publish undecodable payloads (``garbage``) or the
+same scan again and again with fresh timestamps (``frozen``), and a :class:`MovingDisc` given
+to :meth:`RangefinderNode.add_mover` is a moving obstacle the scans see on top of the world.
+
 Standalone: ``coaa-sim-rangefinder MISSION [--mavlink URL] [--zenoh-config FILE]``.
 """
 
@@ -21,6 +26,8 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import dataclasses
+import enum
 import logging
 import math
 import sys
@@ -109,6 +116,76 @@ class ScanSink(Protocol):
     def publish(self, scan: Any) -> None: ...
 
 
+class SensorFault(enum.Enum):
+    """What a faulty rangefinder publishes instead of a fresh scan."""
+
+    NONE = "none"
+    GARBAGE = "garbage"
+    """Payloads no decoder takes (a driver writing the wrong buffer)."""
+    FROZEN = "frozen"
+    """The last good scan again and again, with fresh timestamps (a stuck driver)."""
+
+
+GARBAGE_PAYLOAD = b"\xde\xad\xbe\xef not a scan " * 4
+"""What a ``garbage`` sensor publishes: bytes with the scan encoding but no valid header."""
+
+
+@dataclass(frozen=True)
+class MovingDisc:
+    """A disc obstacle moving at constant velocity in the world frame, then stopping.
+
+    Parameters
+    ----------
+    start_ne_m
+        World position (north, east) of its centre at ``t0_s`` [m].
+    velocity_ne_m_s
+        Its velocity (north, east) [m/s].
+    radius_m
+        Its radius [m].
+    t0_s
+        When it is at ``start_ne_m`` (``time.monotonic``) [s].
+    duration_s
+        It stops after moving this long [s].
+    """
+
+    start_ne_m: tuple[float, float]
+    velocity_ne_m_s: tuple[float, float]
+    radius_m: float
+    t0_s: float
+    duration_s: float = math.inf
+
+    def centre_at(self, t_s: float) -> tuple[float, float]:
+        """World position of the centre at ``t_s`` [m]; at its start before ``t0_s``."""
+        dt = min(max(t_s - self.t0_s, 0.0), self.duration_s)
+        return (
+            self.start_ne_m[0] + dt * self.velocity_ne_m_s[0],
+            self.start_ne_m[1] + dt * self.velocity_ne_m_s[1],
+        )
+
+    def clearance_m(self, north_m: float, east_m: float, t_s: float) -> float:
+        """Distance [m] from a world point to the disc's edge at ``t_s`` (0 inside)."""
+        cn, ce = self.centre_at(t_s)
+        return max(math.hypot(north_m - cn, east_m - ce) - self.radius_m, 0.0)
+
+    def stamped_on(self, world: World, t_s: float) -> World:
+        """``world`` with the disc's cells at ``t_s`` blocked (what the sensor sees)."""
+        spec = world.spec
+        cn, ce = self.centre_at(t_s)
+        res = spec.resolution_m
+        r_cells = math.ceil(self.radius_m / res) + 1
+        ic, jc = spec.world_to_cell(cn, ce)
+        i = np.arange(int(ic) - r_cells, int(ic) + r_cells + 1)
+        j = np.arange(int(jc) - r_cells, int(jc) + r_cells + 1)
+        i = i[(i >= 0) & (i < spec.n_rows)]
+        j = j[(j >= 0) & (j < spec.n_cols)]
+        blocked = np.array(world.blocked)
+        if i.size and j.size:
+            ii, jj = np.meshgrid(i, j, indexing="ij")
+            n, e = spec.cell_to_world(ii, jj)
+            blocked[ii, jj] |= np.hypot(n - cn, e - ce) <= self.radius_m
+        return dataclasses.replace(world, blocked=blocked)
+
+
 class RangefinderNode:
     """Publish simulated scans at ``params.rate_hz`` from a thread.
 
@@ -152,6 +229,9 @@ class RangefinderNode:
         self._thread: threading.Thread | None = None
         self.published = 0
         self._clock = clock
+        self._fault = SensorFault.NONE
+        self._last_scan: Any = None
+        self._movers: tuple[MovingDisc, ...] = ()
 
     def start(self) -> RangefinderNode:
         self._thread = threading.Thread(target=self._run, name="sim-rangefinder", daemon=True)
@@ -171,15 +251,48 @@ class RangefinderNode:
         else:
             self._paused.clear()
 
+    def set_fault(self, fault: SensorFault | str) -> None:
+        """Publish garbage or frozen scans from now on (``none`` to heal)."""
+        self._fault = SensorFault(fault)
+
+    @property
+    def fault(self) -> SensorFault:
+        return self._fault
+
+    def add_mover(self, disc: MovingDisc) -> None:
+        """A moving obstacle the scans see from now on."""
+        self._movers = (*self._movers, disc)
+
+    @property
+    def movers(self) -> tuple[MovingDisc, ...]:
+        return self._movers
+
     def scan_once(self) -> bool:
-        """Cast and publish one scan; False when the pose is unknown."""
+        """Cast and publish one scan (or what the fault publishes); False when the pose is
+        unknown."""
         t_s = self._clock()
+        fault = self._fault
+        if fault is SensorFault.GARBAGE:
+            publish_bytes = getattr(self._sink, "publish_bytes", None)
+            if publish_bytes is None:
+                raise TypeError("a garbage sensor needs a sink with publish_bytes (ScanPublisher)")
+            publish_bytes(GARBAGE_PAYLOAD)
+            self.published += 1
+            return True
+        if fault is SensorFault.FROZEN and self._last_scan is not None:
+            self._sink.publish(dataclasses.replace(self._last_scan, timestamp_s=t_s))
+            self.published += 1
+            return True
         pose = self._pose.pose()
         if pose is None:
             return False
         n, e, yaw = pose
+        world = self.world
+        now_s = time.monotonic()
+        for disc in self._movers:
+            world = disc.stamped_on(world, now_s)
         scan = simulate_scan(
-            self.world,
+            world,
             n + self.offset_ne_m[0],
             e + self.offset_ne_m[1],
             yaw,
@@ -187,6 +300,7 @@ class RangefinderNode:
             t_s,
             self._rng,
         )
+        self._last_scan = scan
         self._sink.publish(scan)
         self.published += 1
         return True
