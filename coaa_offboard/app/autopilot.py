@@ -31,6 +31,7 @@ from collections.abc import AsyncIterator
 from dataclasses import dataclass, replace
 from typing import Any, Protocol
 
+from coaa_offboard.app.geofence import GeofenceSync, GeofenceUpload, sync_geofence
 from coaa_offboard.app.setpoints import OffboardSetpoint
 from coaa_offboard.errors import (
     ArmingDenied,
@@ -136,6 +137,13 @@ class Autopilot(Protocol):
     def statustexts_since(self, index: int) -> list[str]:
         """STATUSTEXTs received after the first ``index`` ones."""
 
+    async def upload_geofence(self, fence: GeofenceUpload) -> GeofenceSync:
+        """Make PX4's geofence ``fence`` (uploaded and read back; an empty one clears it);
+        PreflightError when the vehicle refuses or then holds another."""
+
+    async def clear_geofence(self) -> GeofenceSync:
+        """Remove any geofence the vehicle holds."""
+
     async def close(self) -> None: ...
 
 
@@ -214,6 +222,7 @@ class MavsdkAutopilot:
         self._offboard: Any = None
         self._param: Any = None
         self._events: Any = None
+        self._geofence: Any = None  # MAVSDK's GeofenceAsync, made on first use
         self._state = Telemetry()
         self._state_lock = threading.Lock()  # MAVSDK's callback thread and the loop update it
         self._texts: list[str] = []
@@ -497,6 +506,24 @@ class MavsdkAutopilot:
             await self._offboard.stop()  # DO_SET_MODE HOLD, stops the setpoint stream
         except OffboardError:
             await self._action.hold()
+
+    async def upload_geofence(self, fence: GeofenceUpload) -> GeofenceSync:
+        from mavsdk.asyncio.plugins.geofence import GeofenceAsync
+
+        if self._geofence is None:
+            self._geofence = GeofenceAsync(self._system)
+        result = await sync_geofence(self._geofence, fence)
+        _log.info(
+            "geofence %s (%s), verified: %s %s",
+            result.action,
+            fence.summary(),
+            result.verified,
+            result.detail,
+        )
+        return result
+
+    async def clear_geofence(self) -> GeofenceSync:
+        return await self.upload_geofence(GeofenceUpload())
 
     async def land(self) -> None:
         await self._action.land()

@@ -11,6 +11,7 @@ import numpy as np
 
 from coaa_offboard.app.autopilot import Mode, Telemetry
 from coaa_offboard.app.executor import ScanReading
+from coaa_offboard.app.geofence import GeofenceSync, GeofenceUpload
 from coaa_offboard.app.setpoints import OffboardSetpoint
 from coaa_offboard.core.scan import Scan
 from coaa_offboard.core.setpoints import PX4_MPC_XY_P
@@ -50,6 +51,8 @@ class FakeFaults:
     disarmed_in_offboard: bool = False
     """Start as PX4 does after landing from OFFBOARD: disarmed, in OFFBOARD, refusing to
     arm there ("No offboard signal")."""
+    refuse_geofence: bool = False
+    """Refuse the geofence upload (PreflightError, as a vehicle NACKing the transfer)."""
 
 
 class FakeAutopilot:
@@ -82,6 +85,9 @@ class FakeAutopilot:
         self.calls: list[str] = []
         self.texts: list[str] = []
         self.emergency_holds = 0
+        self.geofence = GeofenceUpload()
+        """The geofence the vehicle holds (the last upload; empty after a clear)."""
+        self.geofence_uploads: list[GeofenceUpload] = []
         self._t = clock.now()
         self._offboard_t: float | None = None
         self.params: dict[str, float] = {
@@ -235,6 +241,21 @@ class FakeAutopilot:
 
     def statustexts_since(self, index: int) -> list[str]:
         return self.texts[index:]
+
+    async def upload_geofence(self, fence: GeofenceUpload) -> GeofenceSync:
+        """Recorded in ``geofence_uploads`` (a clear as an empty fence); ``geofence`` is
+        then what the vehicle holds."""
+        from coaa_offboard.errors import PreflightError
+
+        self.calls.append("clear_geofence" if fence.empty else "upload_geofence")
+        if self.faults.refuse_geofence:
+            raise PreflightError("the vehicle refused uploading the geofence: ERROR")
+        self.geofence_uploads.append(fence)
+        self.geofence = fence
+        return GeofenceSync("cleared" if fence.empty else "uploaded", fence.item_count, True)
+
+    async def clear_geofence(self) -> GeofenceSync:
+        return await self.upload_geofence(GeofenceUpload())
 
     async def close(self) -> None:
         self.calls.append("close")
