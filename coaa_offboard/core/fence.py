@@ -253,12 +253,21 @@ class Fence:
         blocked: BoolArray = sd < margin_m
         return blocked
 
-    def layers(self, spec: GridSpec) -> tuple[BoolArray, BoolArray]:
-        """The planner's two layers over ``spec``: (beyond the fence minus ``margin_m``,
-        beyond the fence), from one distance computation."""
+    def layers(
+        self, spec: GridSpec, thickness_m: float | None = None
+    ) -> tuple[BoolArray, BoolArray]:
+        """The planner's two layers over ``spec``, from one distance computation: the cells
+        beyond the fence minus ``margin_m`` (with ``thickness_m``, only those less than that
+        beyond the fence: a wall of that thickness along the margin, all an obstacle query
+        from inside needs), and the cells beyond the fence."""
         res = spec.resolution_m
-        sd = self.signed_distance_grid(spec, self.margin_m + 2.0 * res)
-        return sd < self.margin_m, sd < 0.0
+        reach = max(self.margin_m, thickness_m or 0.0) + 2.0 * res
+        sd = self.signed_distance_grid(spec, reach)
+        layer: BoolArray = sd < self.margin_m
+        if thickness_m is not None:
+            layer &= sd >= -thickness_m
+        outside: BoolArray = sd < 0.0
+        return layer, outside
 
     def _allowed_cells(self, spec: GridSpec) -> BoolArray:
         """Cell centres inside every inclusion and outside every exclusion."""

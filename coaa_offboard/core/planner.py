@@ -42,6 +42,7 @@ from coaa_offboard.core.avoidance import (
     occupied_within,
     sigmoid_speed,
 )
+from coaa_offboard.core.fence import Fence
 from coaa_offboard.core.filters import VelocityFilter, make_filter
 from coaa_offboard.core.grid import OccupancyGrid
 from coaa_offboard.core.gridspec import GridSpec
@@ -142,11 +143,18 @@ class ReplanRequest:
     virtual_blocked: NDArray[np.bool_] | None = None
     """Cells closed to A* beyond the map: gaps the vehicle has failed to pass (see
     ``CoaaPlanner``), applied after the inflation, as they are."""
+    fence_layer: NDArray[np.bool_] | None = None
+    """Cells beyond the fence or within its margin (:meth:`Fence.layers`): obstacles like the
+    map's, inflated and costed with them. Shared, read-only."""
+    fence_outside: NDArray[np.bool_] | None = None
+    """Cells beyond the fence: closed to A* after everything else, the start's and goal's
+    release included, so no path leaves the fence. Shared, read-only."""
 
     def planning_grid(self) -> tuple[NDArray[np.bool_], NDArray[np.float64] | None]:
         """Blocked cells (occupied, inflated by ``inflation_m``) and the danger cost."""
         spec = self.spec
-        occupied = self.occupied
+        learned = self.occupied
+        occupied = learned if self.fence_layer is None else learned | self.fence_layer
         # Clearance d [m] = Euclidean distance transform of the occupied cells, computed
         # exactly up to the reach that matters: blocked = d < max(inflation, half a cell),
         # cost = 1 + w * clip(1 - d / r, 0, 1) ** 2.
@@ -159,7 +167,8 @@ class ReplanRequest:
         )
         # The vehicle may sit inside the inflation band, or even among cells the map marks
         # occupied (a cell is coarser than the clearance): let it out the nearest way. The
-        # goal gets the same treatment for the inflation band only.
+        # goal gets the same treatment for the inflation band only (and the fence margin: the
+        # goal may lie within it, never beyond the fence).
         r = int(np.ceil(self.inflation_m / spec.resolution_m))
         (si, sj), (gi, gj) = self.start_cell, self.goal_cell
         for ci, cj, keep_occupied in ((si, sj, False), (gi, gj, True)):
@@ -167,11 +176,13 @@ class ReplanRequest:
             j0, j1 = max(cj - r, 0), min(cj + r + 1, spec.n_cols)
             if i0 < i1 and j0 < j1:
                 if keep_occupied:
-                    blocked[i0:i1, j0:j1] &= occupied[i0:i1, j0:j1]
+                    blocked[i0:i1, j0:j1] &= learned[i0:i1, j0:j1]
                 else:
                     blocked[i0:i1, j0:j1] = False
         if self.virtual_blocked is not None:
             blocked |= self.virtual_blocked
+        if self.fence_outside is not None:
+            blocked |= self.fence_outside
         return blocked, cell_cost
 
     def solve(self) -> PlanResult:
@@ -218,6 +229,15 @@ class PlannerStatus:
     d1_m: float
     speed_limit_m_s: float
     events: tuple[str, ...] = ()
+    fence_hold: bool = False
+    """The planner holds for the fence this tick: the vehicle is outside it, or braking from
+    its velocity or from the command would take it outside (a predicted breach)."""
+    fence_breach: bool = False
+    """The vehicle's position (as measured, not led) is outside the fence: an actual breach,
+    for the mission's ``fence_action``."""
+    fence_distance_m: float = float("inf")
+    """Signed distance of the vehicle's position to the fence, negative outside; inf with
+    no fence [m]."""
 
 
 @dataclass(frozen=True)
@@ -229,8 +249,9 @@ class PlannerOutput:
     velocity_ne_m_s
         Filtered horizontal velocity command V_UAV_O (Eq. 12) [m/s].
     hold_position
-        True when the vehicle should hold where it is (HOLD, NO_PATH, DONE): the caller
-        sends a position setpoint rather than zero velocity, which drifts.
+        True when the vehicle should hold where it is (HOLD, NO_PATH, DONE, and a fence hold,
+        ``status.fence_hold``): the caller sends a position setpoint rather than zero
+        velocity, which drifts.
     status
         Planner status for telemetry.
     replan
@@ -265,6 +286,7 @@ class Planner:
         inline_replan: bool = True,
         inflation_m: float = 0.5,
         path_acceptance_m: float = 1.5,
+        fence: Fence | None = None,
     ) -> None:
         if not mission:
             raise ValueError("a mission needs at least one waypoint")
@@ -299,6 +321,99 @@ class Planner:
             self._brake_range_m = params.r_obs_m
         self._near = ClosestObstacles(np.zeros((0, 2)), np.zeros(0))
         self._initialised = False
+        self.fence: Fence | None = None
+        self._fence_layer: NDArray[np.bool_] | None = None
+        self._fence_outside: NDArray[np.bool_] | None = None
+        self._merged: NDArray[np.bool_] | None = None
+        self._merged_key: tuple[int, int] = (-1, -1)
+        self._fence_sd_m = float("inf")
+        self._fence_hold = False
+        self._fence_breach_seen = False
+        self._tick_position = np.zeros(2)
+        self.set_fence(fence)
+
+    # ------------------------------------------------------------------ fence
+    def set_fence(self, fence: Fence | None) -> None:
+        """Enforce ``fence`` (None or an empty fence: none) from the next tick on.
+
+        Its two layers over the map's grid (:meth:`Fence.layers`) are computed here, once:
+        cells beyond the fence or within ``fence.margin_m`` of it are obstacles for the vector
+        field, the braking envelope, the leg checks and A* (a wall along the margin, never
+        written into the learned map, which is saved as the next flight's prior), and cells
+        beyond the fence are closed to A* whatever else. The margin gives way round a waypoint the mission puts
+        within it (a disc of its acceptance radius plus the braking margin and a cell), so
+        the vehicle can still reach it; the fence itself does not.
+        """
+        self._fence_sd_m = float("inf")
+        self._fence_hold = self._fence_breach_seen = False
+        if fence is None or fence.empty:
+            self.fence = None
+            self._fence_layer = self._fence_outside = self._merged = None
+            return
+        spec = self.grid.spec
+        res = spec.resolution_m
+        # A wall along the margin, not the whole outside: the closest-obstacle queries from
+        # inside see the same cells, and fewer of them (A* gets the outside as well).
+        layer, outside = fence.layers(spec, thickness_m=max(1.0, 3.0 * res))
+        for wp in self.mission:
+            if fence.signed_distance_m(wp.north_m, wp.east_m) >= fence.margin_m:
+                continue
+            radius = self._acceptance(wp) + _BRAKE_MARGIN * self.inflation_m + res
+            ci, cj = spec.world_to_cell(wp.north_m, wp.east_m)
+            r = int(np.ceil(radius / res))
+            i0, i1 = max(int(ci) - r, 0), min(int(ci) + r + 1, spec.n_rows)
+            j0, j1 = max(int(cj) - r, 0), min(int(cj) + r + 1, spec.n_cols)
+            if i0 >= i1 or j0 >= j1:
+                continue
+            ii, jj = np.mgrid[i0:i1, j0:j1]
+            n, e = spec.cell_to_world(ii, jj)
+            disc = np.hypot(n - wp.north_m, e - wp.east_m) <= radius
+            layer[i0:i1, j0:j1] &= ~disc | outside[i0:i1, j0:j1]
+        layer.flags.writeable = False
+        outside.flags.writeable = False
+        self.fence = fence
+        self._fence_layer, self._fence_outside = layer, outside
+        self._merged = None
+        self._merged_key = (-1, -1)
+
+    def _known_occupied(self) -> NDArray[np.bool_]:
+        """What the vector field, braking and leg checks treat as obstacles: the learned map,
+        plus the fence layer if there is a fence (merged once per map change)."""
+        if self._fence_layer is None:
+            return self.grid.occupied
+        key = (id(self.grid.occupied), self.grid.version)
+        if self._merged is None or key != self._merged_key:
+            if self._merged is None or self._merged.shape != self.grid.occupied.shape:
+                self._merged = np.empty(self.grid.spec.shape, dtype=bool)
+            np.logical_or(self.grid.occupied, self._fence_layer, out=self._merged)
+            self._merged_key = key
+        return self._merged
+
+    def _fence_check(self, state: VehicleState2D) -> None:
+        """Where the vehicle is against the fence (its measured position)."""
+        if self.fence is None:
+            return
+        p = np.asarray(state.position_ne_m, dtype=np.float64)
+        self._fence_sd_m = self.fence.signed_distance_m(float(p[0]), float(p[1]))
+
+    def _stop_points(self, position: Vec, velocities: Sequence[Vec]) -> Vec:
+        """Points along the way to where braking now from each velocity stops the vehicle:
+        ``v t + v |v| / (2 a)`` with the braking latency t and deceleration a [m]."""
+        a = self.params.brake_accel_m_s2 if self.params.brake_accel_m_s2 > 0.0 else 2.5
+        t = self.params.brake_latency_s
+        pts = [position]
+        for v in velocities:
+            speed = float(np.hypot(v[0], v[1]))
+            stop = v * (t + speed / (2.0 * a))
+            pts.extend(position + f * stop for f in (0.25, 0.5, 0.75, 1.0))
+        return np.asarray(pts)
+
+    def _fence_predicts_breach(self, command: Vec) -> bool:
+        """True if braking from the vehicle's velocity, or from the command, would stop it
+        beyond the fence (sampled along the way)."""
+        assert self.fence is not None
+        pts = self._stop_points(self._tick_position, (self._velocity, command))
+        return bool(np.any(self.fence.signed_distances_m(pts[:, 0], pts[:, 1]) < 0.0))
 
     # ------------------------------------------------------------------ mission
     @property
@@ -372,6 +487,8 @@ class Planner:
             reason=reason,
             leg=self.mission_index,
             virtual_blocked=None if self._virtual is None else self._virtual.copy(),
+            fence_layer=self._fence_layer,
+            fence_outside=self._fence_outside,
         )
 
     def _request_replan(self, position: Vec, now_s: float, reason: str) -> ReplanRequest | None:
@@ -454,7 +571,7 @@ class Planner:
             ],
             axis=1,
         )
-        occ = self.grid.occupied
+        occ = self._known_occupied()
         return any(
             not segment_is_free(occ, cells[k], cells[k + 1]) for k in range(cells.shape[0] - 1)
         )
@@ -466,10 +583,11 @@ class Planner:
         origin = np.array([spec.origin_n_m, spec.origin_e_m])
         d = _unit(target - position)
         side = np.array([-d[1], d[0]]) * (band * self.inflation_m)
+        occupied = self._known_occupied()
         for offset in (np.zeros(2), side, -side):
             a = (position + offset - origin) / spec.resolution_m
             b = (target + offset - origin) / spec.resolution_m
-            if not segment_is_free(self.grid.occupied, a, b):
+            if not segment_is_free(occupied, a, b):
                 return False
         return True
 
@@ -478,7 +596,7 @@ class Planner:
         """The two closest obstacles, kept for the braking envelope of this tick."""
         # With every known obstacle cell that braking or the speed limit can care about.
         obstacles, self._near = observe(
-            self.grid.occupied,
+            self._known_occupied(),
             self.grid.spec,
             position,
             self.params.r_obs_m,
@@ -557,6 +675,8 @@ class Planner:
         events_from = len(self.counters.events)
         self._velocity = np.asarray(state.velocity_ne_m_s, dtype=np.float64)
         position = self._lead(state)
+        self._tick_position = position
+        self._fence_check(state)
         if not self._initialised:
             self.filter.reset(np.asarray(state.velocity_ne_m_s, dtype=np.float64))
             self._on_first_tick(now_s)
@@ -597,6 +717,9 @@ class Planner:
         self, target_velocity: Vec, hold: bool, events_from: int, replan: ReplanRequest | None
     ) -> PlannerOutput:
         dt = self.params.dt_s
+        breach = self._fence_sd_m < 0.0
+        if breach and not hold:
+            hold = True  # outside the fence: no command leads on (fence_action decides)
         if hold:
             self.filter.reset(np.zeros(2))
             command = np.zeros(2)
@@ -618,6 +741,19 @@ class Planner:
                 if not np.array_equal(capped, command):
                     command = capped
                     self.filter.reset(command)
+        fence_hold = False
+        if self.fence is not None:
+            fence_hold = breach or (not hold and self._fence_predicts_breach(command))
+            if fence_hold and not hold:
+                hold = True
+                self.filter.reset(np.zeros(2))
+                command = np.zeros(2)
+            if breach and not self._fence_breach_seen:
+                self.counters.events.append(f"fence breach ({-self._fence_sd_m:.2f} m outside)")
+            if fence_hold and not self._fence_hold:
+                self.counters.events.append("fence hold")
+            self._fence_breach_seen = breach
+            self._fence_hold = fence_hold
         status = PlannerStatus(
             mode=self.mode,
             mission_index=self.mission_index,
@@ -631,6 +767,9 @@ class Planner:
             d1_m=self._d1_m,
             speed_limit_m_s=self._v_a,
             events=tuple(self.counters.events[events_from:]),
+            fence_hold=fence_hold,
+            fence_breach=breach,
+            fence_distance_m=self._fence_sd_m,
         )
         return PlannerOutput(command, hold, status, replan)
 
@@ -685,6 +824,7 @@ class CoaaPlanner(Planner):
         path_acceptance_m: float = 1.5,
         progress_window_s: float = 6.0,
         progress_m: float = 1.0,
+        fence: Fence | None = None,
     ) -> None:
         super().__init__(
             params,
@@ -693,6 +833,7 @@ class CoaaPlanner(Planner):
             inline_replan=inline_replan,
             inflation_m=inflation_m,
             path_acceptance_m=path_acceptance_m,
+            fence=fence,
         )
         self.progress_window_s = progress_window_s
         self.progress_m = progress_m
@@ -837,7 +978,8 @@ class CoaaPlanner(Planner):
         res = spec.resolution_m
         margin = _BRAKE_MARGIN * self.inflation_m
         mid = 0.5 * (position + target)
-        near = occupied_within(self.grid.occupied, spec, mid, 0.5 * length + margin + 1.0)
+        occupied = self._known_occupied()
+        near = occupied_within(occupied, spec, mid, 0.5 * length + margin + 1.0)
         if near.count == 0:
             return
         steps = max(2, int(np.ceil(length / (0.5 * res))) + 1)
@@ -847,9 +989,7 @@ class CoaaPlanner(Planner):
         # Only cells abeam of a sample count (within a cell along the line), so a corner the
         # line turns past is not taken for a gap; a line through a known obstacle is none.
         origin = np.array([spec.origin_n_m, spec.origin_e_m])
-        if not segment_is_free(
-            self.grid.occupied, (position - origin) / res, (target - origin) / res
-        ):
+        if not segment_is_free(occupied, (position - origin) / res, (target - origin) / res):
             return
         d = (target - position) / length
         rel = near.points_ne_m[None, :, :] - samples[:, None, :]

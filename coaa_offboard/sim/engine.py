@@ -11,7 +11,9 @@ One tick of the control loop (``rate_hz``, 20 Hz default):
    ``algorithm_cpu_s`` the rest,
 3. the command goes to the vehicle model as PX4 would receive it, and the model advances
    one control period,
-4. the truth is checked: clearance to the nearest obstacle, collisions.
+4. the truth is checked: clearance to the nearest obstacle, collisions, and, with a fence
+   (``SimConfig.fence``, enforced by the planner), the distance to the fence and the ticks
+   the vehicle spent outside it (``fence_breaches``).
 
 The vehicle flies at constant altitude; the planner is horizontal, as in the paper.
 """
@@ -28,6 +30,7 @@ from pathlib import Path
 import numpy as np
 from numpy.typing import NDArray
 
+from coaa_offboard.core.fence import Fence
 from coaa_offboard.core.grid import OccupancyGrid
 from coaa_offboard.core.gridspec import GridSpec
 from coaa_offboard.core.params import PlannerParams
@@ -85,6 +88,9 @@ class SimConfig:
         (and scans are taken) this many ticks late, and a setpoint reaches the vehicle this
         many ticks after it was computed (``coaa-fly`` on MAVSDK: telemetry and the send
         path each add up to about one period). 0 for none.
+    fence
+        A fence in the frame of the waypoints (the world's), enforced by the planner and
+        checked against the truth; None for none.
     """
 
     algorithm: Algorithm = Algorithm.COAA
@@ -100,6 +106,7 @@ class SimConfig:
     anchor_max_m: float = 1.0
     state_delay_ticks: int = 0
     command_delay_ticks: int = 0
+    fence: Fence | None = None
 
 
 @dataclass
@@ -127,6 +134,13 @@ class RunResult:
     trajectory_ne_m: NDArray[np.float64]
     replan_points_ne_m: NDArray[np.float64]
     grid: OccupancyGrid
+    fence_breaches: int = 0
+    """Ticks whose true position was outside the fence (0 without a fence)."""
+    min_fence_distance_m: float = float("inf")
+    """Smallest signed distance of the true position to the fence, negative outside; inf
+    without a fence [m]."""
+    fence_holds: int = 0
+    """Ticks the planner held for the fence (predicted or actual breach)."""
 
     @property
     def algorithm_cpu_s(self) -> float:
@@ -153,6 +167,9 @@ class RunResult:
             "min_clearance_m": round(self.min_clearance_m, 3),
             "waypoints_reached": self.waypoints_reached,
             "waypoints_total": self.waypoints_total,
+            "fence_breaches": self.fence_breaches,
+            "min_fence_distance_m": round(self.min_fence_distance_m, 3),
+            "fence_holds": self.fence_holds,
         }
 
 
@@ -174,11 +191,12 @@ def make_planner(
     waypoints: Sequence[Waypoint],
     algorithm: Algorithm,
     vehicle_radius_m: float,
+    fence: Fence | None = None,
 ) -> Planner:
     """The planner of an algorithm, with A* inflation from the vehicle radius."""
     inflation = inflation_for(vehicle_radius_m, grid.spec.resolution_m)
     cls = CoaaPlanner if algorithm is Algorithm.COAA else ContinuousAStarPlanner
-    return cls(params, grid, waypoints, inflation_m=inflation, inline_replan=False)
+    return cls(params, grid, waypoints, inflation_m=inflation, inline_replan=False, fence=fence)
 
 
 def run_mission(
@@ -210,7 +228,11 @@ def run_mission(
     grid = OccupancyGrid(map_spec_for(world, cfg.map_resolution_m, cfg.map_margin_m))
     if cfg.prior_map is not None:
         grid.load_prior(cfg.prior_map)
-    planner = make_planner(params, grid, waypoints, cfg.algorithm, cfg.vehicle.radius_m)
+    fence = cfg.fence
+    planner = make_planner(params, grid, waypoints, cfg.algorithm, cfg.vehicle.radius_m, fence)
+    fence_breaches = 0
+    fence_holds = 0
+    min_fence = float("inf")
 
     dt = params.dt_s
     alt = cfg.altitude_m
@@ -283,6 +305,11 @@ def run_mission(
         if colliding and not in_collision:
             collisions += 1
         in_collision = colliding
+        if fence is not None:
+            sd = fence.signed_distance_m(float(new_pos[0]), float(new_pos[1]))
+            min_fence = min(min_fence, sd)
+            fence_breaches += int(sd < 0.0)
+            fence_holds += int(out.status.fence_hold)
         if ticks % cfg.record_every == 0:
             traj.append((float(new_pos[0]), float(new_pos[1])))
     traj.append((float(state.position_ned_m[0]), float(state.position_ned_m[1])))
@@ -310,4 +337,7 @@ def run_mission(
         trajectory_ne_m=np.asarray(traj),
         replan_points_ne_m=np.asarray(replans).reshape(-1, 2),
         grid=grid,
+        fence_breaches=fence_breaches,
+        min_fence_distance_m=min_fence,
+        fence_holds=fence_holds,
     )
