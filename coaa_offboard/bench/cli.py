@@ -17,6 +17,8 @@ Subcommands::
     coaa-bench faults [--px4-dir DIR] [--only NAMES] [--json]
                                                   the fault matrix (mock, or PX4 SITL)
     coaa-bench soak [--minutes 30] [--json]       RSS, files, threads, misses over missions
+    coaa-bench campaign --worlds N --seed S [--json] [--engine pool|dask] [--address URL]
+    coaa-bench campaign --replay CASE.json        COAA* in N seeded worlds; replay a failure
 """
 
 from __future__ import annotations
@@ -38,6 +40,7 @@ _SUBCOMMANDS = {
     "fleet": ("coaa_offboard.bench.fleet_bench", "N simulated vehicles on one Zenoh network"),
     "faults": ("coaa_offboard.bench.faults_bench", "the fault matrix, on the mock or PX4 SITL"),
     "soak": ("coaa_offboard.bench.soak_bench", "missions for M minutes in one app process"),
+    "campaign": ("coaa_offboard.bench.campaign_cli", "COAA* in N seeded worlds; replay a failure"),
 }
 
 

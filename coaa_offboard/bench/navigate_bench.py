@@ -145,9 +145,14 @@ def truth_prior(world: World, path_yaml: Path) -> Path:
     return path_yaml
 
 
+def oracle_time_from_length_s(optimal_length_m: float, params: PlannerParams) -> float:
+    """The oracle: a vehicle that knew the map flies the optimal length at V_max [s]."""
+    return optimal_length_m / params.v_max_m_s
+
+
 def oracle_time_s(s: Scenario, cell_m: float, params: PlannerParams) -> float:
-    """Time of a vehicle that knew the map: optimal length at V_max [s]."""
-    return s.optimal_length * cell_m / params.v_max_m_s
+    """Time of a vehicle that knew the map: the scenario's optimal length at V_max [s]."""
+    return oracle_time_from_length_s(s.optimal_length * cell_m, params)
 
 
 def fly_scenario(
