@@ -18,8 +18,8 @@ import logging
 import math
 import threading
 import time
-from collections.abc import Callable
-from dataclasses import dataclass
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass, field
 from types import TracebackType
 from typing import Any, Self
 
@@ -30,6 +30,8 @@ from coaa_offboard.errors import PayloadError
 from coaa_offboard.zenoh_io.codec import (
     MAX_BEAMS,
     SCAN_ENCODING,
+    BadScan,
+    BadScanKind,
     check_scan_encoding,
     decode_scan_checked,
     encode_scan,
@@ -89,7 +91,9 @@ class ScanBridgeStats:
 
     ``received`` counts every sample; ``dropped_bad`` those that failed to decode;
     ``superseded`` good scans replaced by a newer one before ``wait_next`` returned them;
-    ``beams_invalidated`` NaN/negative ranges turned into invalid beams in good scans.
+    ``beams_invalidated`` NaN/negative ranges turned into invalid beams in good scans;
+    ``bad_by_kind`` the dropped samples by :class:`~coaa_offboard.zenoh_io.codec.BadScanKind`
+    value (only kinds seen; they sum to ``dropped_bad``).
     """
 
     received: int = 0
@@ -98,6 +102,40 @@ class ScanBridgeStats:
     superseded: int = 0
     beams_invalidated: int = 0
     last_error: str | None = None
+    bad_by_kind: Mapping[str, int] = field(default_factory=dict)
+
+
+@dataclass(frozen=True)
+class BadScanNotice:
+    """The first bad sample of one kind, as :class:`ScanBridge` reports it (once per kind).
+
+    Parameters
+    ----------
+    kind
+        :class:`~coaa_offboard.zenoh_io.codec.BadScanKind` value.
+    error
+        The decoder's message for that sample.
+    key_expr
+        The bridge's key expression.
+    t_s
+        Bridge clock when it arrived [s].
+    """
+
+    kind: str
+    error: str
+    key_expr: str
+    t_s: float
+
+    def text(self) -> str:
+        """One line for a terminal or a log."""
+        return (
+            f"bad scan on {self.key_expr} ({self.kind}): {self.error}; dropped, further"
+            f" {self.kind} scans are counted"
+        )
+
+    def event_detail(self) -> dict[str, Any]:
+        """The ``detail`` of the ``bad_scan`` telemetry event (docs/zenoh.md)."""
+        return {"kind": self.kind, "error": self.error, "key": self.key_expr}
 
 
 class ScanBridge:
@@ -119,12 +157,22 @@ class ScanBridge:
     clock
         Monotonic clock for ``received_s`` and staleness [s].
     warn_interval_s
-        At most one warning about bad payloads per interval [s].
+        The first bad sample of each kind is a WARNING (and goes to ``on_bad_kind``); later
+        ones are summed in at most one INFO line per interval [s].
     max_beams
         Largest beam count accepted.
     key
         Subscribe to this key expression instead of ``coaa/<vehicle>/sensor/scan`` (a
         mission's custom ``sensor.zenoh_key``); used as given.
+    on_bad_kind
+        Called on the loop thread with a :class:`BadScanNotice` the first time each kind of
+        bad sample arrives (say it on the terminal, publish the ``bad_scan`` event:
+        :func:`coaa_offboard.zenoh_io.telemetry.bad_scan_reporter`); more can be added
+        with :meth:`add_bad_kind_listener`. An exception in it is logged, not raised.
+
+    A bad sample never touches the latest-value slot: :meth:`latest`, :attr:`last_good_s`
+    and :meth:`age_s` keep the last good scan, so a stream that turns bad ages exactly like
+    a silent sensor and the executor's sensor hold and abort apply.
     """
 
     def __init__(
@@ -138,6 +186,7 @@ class ScanBridge:
         warn_interval_s: float = 5.0,
         max_beams: int = MAX_BEAMS,
         logger: logging.Logger = _log,
+        on_bad_kind: Callable[[BadScanNotice], None] | None = None,
     ) -> None:
         check_vehicle_id(vehicle_id, allow_wildcard=True)
         self._session = session
@@ -156,9 +205,13 @@ class ScanBridge:
         self._wake_pending = False
         self._waiting = False  # a wait_next is (about to be) waiting on the event
         self._stats = ScanBridgeStats()
+        self._new_kinds: list[BadScanNotice] = []  # first of their kind, not yet reported
         # Loop-thread only.
         self._bad_at_last_warn = 0
         self._last_warn_s = -math.inf
+        self._bad_listeners: list[Callable[[BadScanNotice], None]] = (
+            [] if on_bad_kind is None else [on_bad_kind]
+        )
 
     # -- lifecycle ---------------------------------------------------------------------------
 
@@ -205,17 +258,25 @@ class ScanBridge:
         """
         now_s = self._clock()
         error: str | None = None
+        kind = ""
         try:
             check_scan_encoding(encoding)
             decoded = decode_scan_checked(payload, max_beams=self._max_beams)
         except PayloadError as exc:
             error = str(exc)
+            kind = exc.kind.value if isinstance(exc, BadScan) else BadScanKind.GARBAGE.value
         with self._lock:
             s = self._stats
             if error is not None:
+                by_kind = dict(s.bad_by_kind)
+                by_kind[kind] = by_kind.get(kind, 0) + 1
+                if by_kind[kind] == 1:
+                    self._new_kinds.append(
+                        BadScanNotice(kind, error, key_expr or self.key_expr, now_s)
+                    )
                 self._stats = ScanBridgeStats(
                     s.received + 1, s.good, s.dropped_bad + 1, s.superseded,
-                    s.beams_invalidated, error,
+                    s.beams_invalidated, error, by_kind,
                 )  # fmt: skip
             else:
                 superseded = self._latest is not None and self._latest.seq > self._consumed_seq
@@ -224,7 +285,7 @@ class ScanBridge:
                 )
                 self._stats = ScanBridgeStats(
                     s.received + 1, s.good + 1, s.dropped_bad, s.superseded + superseded,
-                    s.beams_invalidated + decoded.n_invalidated, s.last_error,
+                    s.beams_invalidated + decoded.n_invalidated, s.last_error, s.bad_by_kind,
                 )  # fmt: skip
             # Polled through latest() (the FOLLOW loop), a good scan needs no wake-up.
             wake = (self._waiting or error is not None) and not self._wake_pending
@@ -241,17 +302,42 @@ class ScanBridge:
         with self._lock:
             self._wake_pending = False
             stats = self._stats
+            notices, self._new_kinds = self._new_kinds, []
         if self._event is not None:
             self._event.set()
-        new_bad = stats.dropped_bad - self._bad_at_last_warn
+        for notice in notices:
+            self._logger.warning("%s", notice.text())
+            for listener in self._bad_listeners:
+                try:
+                    listener(notice)
+                except Exception:  # a failing reporter must not stop the scans
+                    self._logger.exception("bad-scan listener failed")
         now_s = self._clock()
+        if notices:  # said just now; the interval counts from here
+            self._bad_at_last_warn = stats.dropped_bad
+            self._last_warn_s = now_s
+            return
+        new_bad = stats.dropped_bad - self._bad_at_last_warn
         if new_bad > 0 and now_s - self._last_warn_s >= self._warn_interval_s:
-            self._logger.warning(
-                "dropped %d bad scan payload(s) on %s (total %d of %d); last: %s",
-                new_bad, self.key_expr, stats.dropped_bad, stats.received, stats.last_error,
+            self._logger.info(
+                "dropped %d more bad scan payload(s) on %s (total %d of %d, by kind %s);"
+                " last: %s",
+                new_bad, self.key_expr, stats.dropped_bad, stats.received,
+                dict(stats.bad_by_kind), stats.last_error,
             )  # fmt: skip
             self._bad_at_last_warn = stats.dropped_bad
             self._last_warn_s = now_s
+
+    def add_bad_kind_listener(self, listener: Callable[[BadScanNotice], None]) -> None:
+        """Call ``listener`` (on the loop thread) with the first bad sample of each kind
+        seen from now on (see ``on_bad_kind``)."""
+        self._bad_listeners.append(listener)
+
+    def bad_scan_counts(self) -> dict[str, int]:
+        """Dropped samples by kind, every :class:`BadScanKind` listed (0 if none), for
+        ``summary.json``."""
+        by_kind = self.stats().bad_by_kind
+        return {k.value: int(by_kind.get(k.value, 0)) for k in BadScanKind}
 
     def latest(self) -> ScanSample | None:
         """The newest good scan, or None before the first one (does not consume it)."""

@@ -36,7 +36,7 @@ import re
 import struct
 from collections.abc import Mapping
 from dataclasses import dataclass
-from enum import Enum
+from enum import Enum, StrEnum
 from typing import Any
 
 import numpy as np
@@ -71,6 +71,34 @@ _FRAME_ID_RE = re.compile(r"[A-Za-z0-9_./-]+")
 _RANGE_DTYPE = np.dtype("<f4")
 
 
+class BadScanKind(StrEnum):
+    """Why a scan sample was refused (the bridge counts them by kind; docs/zenoh.md)."""
+
+    ENCODING = "encoding"
+    """The declared encoding or schema is not ``coaa.scan.v1``."""
+    GARBAGE = "garbage"
+    """Not a coaa scan at all: not bytes, shorter than a header, wrong magic, frame_id not
+    ASCII."""
+    VERSION = "version"
+    """A coaa scan of a version this app does not read."""
+    SIZE = "size"
+    """Wrong sizes: beam count out of range, impossible header length, payload length that
+    does not match the beam count (truncated, trailing bytes)."""
+    FIELD = "field"
+    """A non-finite or implausible parameter (stamp, angles, range limits, mount, frame_id)."""
+    NO_VALID_RANGE = "no_valid_range"
+    """Every range is NaN or negative: a broken driver, not "no returns" (a rangefinder
+    reports a no-return beam as ``+inf`` or ``range_max_m``)."""
+
+
+class BadScan(PayloadError):
+    """A scan payload refused by the decoder, with its :class:`BadScanKind`."""
+
+    def __init__(self, kind: BadScanKind, message: str) -> None:
+        super().__init__(message)
+        self.kind = kind
+
+
 @dataclass(frozen=True)
 class DecodedScan:
     """A decoded scan and how many of its beams were invalidated (NaN/negative -> NaN)."""
@@ -81,7 +109,10 @@ class DecodedScan:
 
 def _check_finite(name: str, value: float, lo: float, hi: float) -> None:
     if not (math.isfinite(value) and lo <= value <= hi):
-        raise PayloadError(f"scan field {name}={value!r} is out of range: expected [{lo}, {hi}]")
+        raise BadScan(
+            BadScanKind.FIELD,
+            f"scan field {name}={value!r} is out of range: expected [{lo}, {hi}]",
+        )
 
 
 def _check_scan_fields(
@@ -97,31 +128,34 @@ def _check_scan_fields(
     max_beams: int,
 ) -> None:
     if not 1 <= n_beams <= max_beams:
-        raise PayloadError(f"scan has {n_beams} beams: expected 1 to {max_beams}")
+        raise BadScan(BadScanKind.SIZE, f"scan has {n_beams} beams: expected 1 to {max_beams}")
     _check_finite("timestamp_s", timestamp_s, 0.0, MAX_TIMESTAMP_S)
     two_pi = 2.0 * math.pi + _ANGLE_TOL_RAD
     _check_finite("angle_min_rad", angle_min_rad, -two_pi, two_pi)
     _check_finite("angle_increment_rad", angle_increment_rad, -two_pi, two_pi)
     if n_beams > 1 and angle_increment_rad == 0.0:
-        raise PayloadError(f"scan has {n_beams} beams but angle_increment_rad=0")
+        raise BadScan(BadScanKind.FIELD, f"scan has {n_beams} beams but angle_increment_rad=0")
     span = abs(angle_increment_rad) * (n_beams - 1)
     if span > two_pi:
-        raise PayloadError(
+        raise BadScan(
+            BadScanKind.FIELD,
             f"scan spans {span:.3f} rad ({n_beams} beams x {angle_increment_rad!r}):"
-            " expected at most one turn"
+            " expected at most one turn",
         )
     _check_finite("range_min_m", range_min_m, 0.0, MAX_RANGE_M)
     _check_finite("range_max_m", range_max_m, 0.0, MAX_RANGE_M)
     if not range_max_m > range_min_m:
-        raise PayloadError(
-            f"scan range_max_m={range_max_m!r} must exceed range_min_m={range_min_m!r}"
+        raise BadScan(
+            BadScanKind.FIELD,
+            f"scan range_max_m={range_max_m!r} must exceed range_min_m={range_min_m!r}",
         )
     _check_finite("mount_forward_m", mount_forward_m, -MAX_MOUNT_OFFSET_M, MAX_MOUNT_OFFSET_M)
     _check_finite("mount_right_m", mount_right_m, -MAX_MOUNT_OFFSET_M, MAX_MOUNT_OFFSET_M)
     if len(frame_id) > MAX_FRAME_ID_LEN or not _FRAME_ID_RE.fullmatch(frame_id):
-        raise PayloadError(
+        raise BadScan(
+            BadScanKind.FIELD,
             f"scan frame_id {frame_id[:80]!r} is invalid: expected 1-{MAX_FRAME_ID_LEN}"
-            " of [A-Za-z0-9_./-]"
+            " of [A-Za-z0-9_./-]",
         )
 
 
@@ -131,7 +165,9 @@ def encode_scan(scan: Scan) -> bytes:
     Raises
     ------
     ValueError
-        If the scan would not pass the decoder's checks (a bug in the sender).
+        If the scan would not pass the decoder's checks (a bug in the sender), including a
+        scan whose every range is NaN or negative: the decoder refuses those as a broken
+        driver (:attr:`BadScanKind.NO_VALID_RANGE`).
     """
     try:
         _check_scan_fields(
@@ -148,6 +184,12 @@ def encode_scan(scan: Scan) -> bytes:
         )
     except PayloadError as exc:
         raise ValueError(f"cannot encode scan: {exc}") from exc
+    ranges_m = np.asarray(scan.ranges_m, dtype=np.float64)
+    if not np.any(ranges_m >= 0.0):  # NaN compares False: all NaN or negative
+        raise ValueError(
+            f"cannot encode scan: all {scan.n_beams} ranges are NaN or negative (a beam with"
+            " no return is +inf or range_max_m)"
+        )
     frame = scan.frame_id.encode("ascii")
     header_len = (_FIXED.size + 1 + len(frame) + 3) // 4 * 4
     header = _FIXED.pack(
@@ -179,10 +221,12 @@ def decode_scan_checked(data: object, *, max_beams: int = MAX_BEAMS) -> DecodedS
         implausible parameters, or has no usable beam at all.
     """
     if not isinstance(data, bytes | bytearray | memoryview):
-        raise PayloadError(f"scan payload must be bytes, got {type(data).__name__}")
+        raise BadScan(BadScanKind.GARBAGE, f"scan payload must be bytes, got {type(data).__name__}")
     buf = bytes(data)
     if len(buf) < _FIXED.size + 1:
-        raise PayloadError(f"scan payload truncated: {len(buf)} bytes, header needs 73")
+        raise BadScan(
+            BadScanKind.GARBAGE, f"scan payload truncated: {len(buf)} bytes, header needs 73"
+        )
     (
         magic,
         version,
@@ -198,28 +242,33 @@ def decode_scan_checked(data: object, *, max_beams: int = MAX_BEAMS) -> DecodedS
         mount_right_m,
     ) = _FIXED.unpack_from(buf)
     if magic != SCAN_MAGIC:
-        raise PayloadError(f"not a coaa scan: magic {magic!r}, expected {SCAN_MAGIC!r}")
+        raise BadScan(
+            BadScanKind.GARBAGE, f"not a coaa scan: magic {magic!r}, expected {SCAN_MAGIC!r}"
+        )
     if version != SCAN_VERSION:
-        raise PayloadError(
-            f"unsupported scan version {version}: this app reads version {SCAN_VERSION}"
+        raise BadScan(
+            BadScanKind.VERSION,
+            f"unsupported scan version {version}: this app reads version {SCAN_VERSION}",
         )
     frame_len = buf[_FIXED.size]
     if not (_FIXED.size + 1 + frame_len <= header_len <= MAX_HEADER_LEN and header_len % 4 == 0):
-        raise PayloadError(
-            f"scan header_len={header_len} is invalid for frame_id length {frame_len}"
+        raise BadScan(
+            BadScanKind.SIZE,
+            f"scan header_len={header_len} is invalid for frame_id length {frame_len}",
         )
     if not 1 <= n_beams <= max_beams:
-        raise PayloadError(f"scan has {n_beams} beams: expected 1 to {max_beams}")
+        raise BadScan(BadScanKind.SIZE, f"scan has {n_beams} beams: expected 1 to {max_beams}")
     expected = header_len + 4 * n_beams
     if len(buf) != expected:
         what = "truncated" if len(buf) < expected else "has trailing bytes"
-        raise PayloadError(
-            f"scan payload {what}: {len(buf)} bytes, {n_beams} beams need {expected}"
+        raise BadScan(
+            BadScanKind.SIZE,
+            f"scan payload {what}: {len(buf)} bytes, {n_beams} beams need {expected}",
         )
     try:
         frame_id = buf[_FIXED.size + 1 : _FIXED.size + 1 + frame_len].decode("ascii")
     except UnicodeDecodeError as exc:
-        raise PayloadError("scan frame_id is not ASCII") from exc
+        raise BadScan(BadScanKind.GARBAGE, "scan frame_id is not ASCII") from exc
     _check_scan_fields(
         n_beams,
         timestamp_s,
@@ -239,7 +288,10 @@ def decode_scan_checked(data: object, *, max_beams: int = MAX_BEAMS) -> DecodedS
     bad = np.isnan(ranges) | (ranges < 0.0)
     n_bad = int(np.count_nonzero(bad))
     if n_bad == n_beams:
-        raise PayloadError(f"scan has no usable beam: all {n_beams} ranges are NaN or negative")
+        raise BadScan(
+            BadScanKind.NO_VALID_RANGE,
+            f"scan has no usable beam: all {n_beams} ranges are NaN or negative",
+        )
     ranges[bad] = np.nan
     scan = Scan(
         timestamp_s=timestamp_s,
@@ -268,9 +320,15 @@ def check_scan_encoding(encoding: str) -> None:
     """
     base, _, schema = encoding.partition(";")
     if base not in ("application/octet-stream", "zenoh/bytes"):
-        raise PayloadError(f"scan sample has encoding {encoding!r}, expected {SCAN_ENCODING!r}")
+        raise BadScan(
+            BadScanKind.ENCODING,
+            f"scan sample has encoding {encoding!r}, expected {SCAN_ENCODING!r}",
+        )
     if schema and schema != SCAN_SCHEMA:
-        raise PayloadError(f"scan sample has schema {schema!r}, this app reads {SCAN_SCHEMA!r}")
+        raise BadScan(
+            BadScanKind.ENCODING,
+            f"scan sample has schema {schema!r}, this app reads {SCAN_SCHEMA!r}",
+        )
 
 
 # --- JSON telemetry ---------------------------------------------------------------------

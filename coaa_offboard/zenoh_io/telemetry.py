@@ -24,11 +24,11 @@ import time
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from types import TracebackType
-from typing import Any, Self
+from typing import Any, Protocol, Self
 
 import zenoh
 
-from coaa_offboard.zenoh_io.bridge import has_subscribers, undeclare
+from coaa_offboard.zenoh_io.bridge import BadScanNotice, has_subscribers, undeclare
 from coaa_offboard.zenoh_io.codec import JSON_ENCODING, TELEMETRY_VERSION, encode_json
 from coaa_offboard.zenoh_io.keys import (
     COMMAND,
@@ -265,6 +265,38 @@ class TelemetryPublisher:
         tb: TracebackType | None,
     ) -> None:
         self.close()
+
+
+BAD_SCAN_EVENT = "bad_scan"
+
+
+class EventSink(Protocol):
+    """Where events go (a :class:`TelemetryPublisher`)."""
+
+    def publish_event(self, event: str, detail: Mapping[str, Any] | None = None) -> None: ...
+
+
+def bad_scan_reporter(
+    events: EventSink | None, say: Callable[[str], None] | None = None
+) -> Callable[[BadScanNotice], None]:
+    """A ``ScanBridge`` ``on_bad_kind`` listener: the first bad scan of each kind is
+    published as a ``bad_scan`` event (``coaa/<vehicle>/events``, detail ``kind``,
+    ``error``, ``key``) and passed to ``say`` as one line (a terminal), once per kind.
+
+    Example (the app)::
+
+        bridge.add_bad_kind_listener(
+            bad_scan_reporter(publisher, lambda line: print(f"coaa-fly: {line}", file=sys.stderr))
+        )
+    """
+
+    def report(notice: BadScanNotice) -> None:
+        if events is not None:
+            events.publish_event(BAD_SCAN_EVENT, notice.event_detail())
+        if say is not None:
+            say(notice.text())
+
+    return report
 
 
 class LatestSnapshot:

@@ -13,7 +13,7 @@ import pytest
 import zenoh
 
 from coaa_offboard.core.scan import Scan
-from coaa_offboard.zenoh_io.bridge import ScanBridge, ScanPublisher
+from coaa_offboard.zenoh_io.bridge import BadScanNotice, ScanBridge, ScanPublisher
 from coaa_offboard.zenoh_io.codec import SCAN_ENCODING, decode_scan, encode_scan
 from coaa_offboard.zenoh_io.config import loopback_config
 from coaa_offboard.zenoh_io.keys import scan_key
@@ -123,7 +123,7 @@ def test_bridge_latest_value_superseded_and_timeout(
     asyncio.run(run())
 
 
-def test_bad_payloads_dropped_counted_and_warned_rate_limited(
+def test_bad_payloads_dropped_counted_by_kind_and_warned_once_per_kind(
     peer_pair: Pair, make_scan: ScanFactory, caplog: pytest.LogCaptureFixture
 ) -> None:
     a, b = peer_pair
@@ -134,12 +134,16 @@ def test_bad_payloads_dropped_counted_and_warned_rate_limited(
     struct.pack_into("<d", nan_params, 48, float("nan"))
     huge = bytearray(good)
     struct.pack_into("<I", huge, 8, 1_000_000)
-    bad_payloads = [b"", b"garbage", good[:50], bytes(v2), bytes(nan_params), bytes(huge)]
+    all_nan = good[:84] + np.full(16, np.nan, "<f4").tobytes()
+    bad_payloads = [b"", b"garbage", good[:50], bytes(v2), bytes(nan_params), bytes(huge), all_nan]
+    notices: list[BadScanNotice] = []
 
     async def run() -> None:
         clock = FakeClock(100.0)
         with (
-            ScanBridge(b, "uav1", clock=clock, warn_interval_s=5.0) as bridge,
+            ScanBridge(
+                b, "uav1", clock=clock, warn_interval_s=5.0, on_bad_kind=notices.append
+            ) as bridge,
             ScanPublisher(a, "uav1") as pub,
         ):
             await _until(_matched(pub))
@@ -151,24 +155,38 @@ def test_bad_payloads_dropped_counted_and_warned_rate_limited(
             a.put(scan_key("uav1"), good, encoding=zenoh.Encoding("application/json"))
             # a newer sensor announcing v2 in its schema
             a.put(scan_key("uav1"), good, encoding="application/octet-stream;coaa.scan.v2")
-            await _until(lambda: bridge.stats().received == 9)
+            await _until(lambda: bridge.stats().received == 10)
             await asyncio.sleep(0.05)  # let the pending wake-up run
             stats = bridge.stats()
-            assert (stats.good, stats.dropped_bad) == (1, 8)
+            assert (stats.good, stats.dropped_bad) == (1, 9)
             assert stats.last_error is not None and "coaa.scan.v2" in stats.last_error
+            counts = {"encoding": 2, "garbage": 3, "version": 1, "size": 1, "field": 1,
+                      "no_valid_range": 1}  # fmt: skip
+            assert bridge.bad_scan_counts() == counts
+            assert sum(counts.values()) == stats.dropped_bad
             sample = bridge.latest()
             assert sample is not None and sample.scan.timestamp_s == 7.0  # nothing invented
-            warnings = [r for r in caplog.records if r.levelno == logging.WARNING]
-            assert len(warnings) == 1  # the rest fall inside the 5 s interval
+            warnings = [r.getMessage() for r in caplog.records if r.levelno == logging.WARNING]
+            assert len(warnings) == 6  # one per kind, in the order first seen
+            assert [n.kind for n in notices] == [
+                "garbage", "version", "field", "size", "no_valid_range", "encoding"
+            ]  # fmt: skip
+            assert all(n.text() in w for n, w in zip(notices, warnings, strict=True))
+            assert notices[0].key_expr == "coaa/uav1/sensor/scan"
+            assert notices[4].event_detail()["kind"] == "no_valid_range"
+            # More of a kind already seen: no warning, no notice, an INFO line at most
+            # every 5 s with the count.
             clock.t_s = 106.0
             pub.publish_bytes(b"more garbage")
-            await _until(lambda: bridge.stats().dropped_bad == 9)
+            await _until(lambda: bridge.stats().dropped_bad == 10)
             await asyncio.sleep(0.05)
-            warnings = [r for r in caplog.records if r.levelno == logging.WARNING]
-            assert len(warnings) == 2
-            assert "total 9 of 10" in warnings[1].getMessage()
+            assert len([r for r in caplog.records if r.levelno == logging.WARNING]) == 6
+            assert len(notices) == 6
+            infos = [r.getMessage() for r in caplog.records if r.levelno == logging.INFO]
+            assert len(infos) == 1 and "total 10 of 11" in infos[0]
+            assert bridge.bad_scan_counts()["garbage"] == 4
 
-    with caplog.at_level(logging.WARNING, logger="coaa_offboard.zenoh_io.bridge"):
+    with caplog.at_level(logging.INFO, logger="coaa_offboard.zenoh_io.bridge"):
         asyncio.run(run())
 
 

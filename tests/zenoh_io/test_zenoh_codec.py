@@ -118,11 +118,63 @@ def test_nan_and_negative_ranges_become_invalid_beams(make_scan: ScanFactory) ->
     assert np.isnan(out[1:4]).all()  # invalid, never an obstacle at 0 m or below
 
 
+def _with_ranges(data: bytes, ranges: np.ndarray) -> bytes:
+    """``data`` (an encoded scan) with its range bytes replaced (same beam count)."""
+    header_len = struct.unpack_from("<H", data, 6)[0]
+    return data[:header_len] + np.asarray(ranges, "<f4").tobytes()
+
+
 def test_scan_with_no_usable_beam_is_rejected(make_scan: ScanFactory) -> None:
+    """All NaN or negative is a broken driver, not "no returns": the decoder refuses it
+    (kind no_valid_range) and the encoder will not write it."""
     base = make_scan(n=3)
     ranges = np.array([np.nan, -1.0, np.nan], np.float32)
-    with pytest.raises(PayloadError, match="no usable beam"):
-        decode_scan(encode_scan(Scan(**{**base.__dict__, "ranges_m": ranges})))
+    data = _with_ranges(encode_scan(base), ranges)
+    with pytest.raises(codec.BadScan, match="no usable beam") as err:
+        decode_scan(data)
+    assert err.value.kind is codec.BadScanKind.NO_VALID_RANGE
+    for bad in (ranges, np.full(3, np.nan, np.float32), np.full(3, -np.inf, np.float32)):
+        with pytest.raises(ValueError, match="all 3 ranges are NaN or negative"):
+            encode_scan(Scan(**{**base.__dict__, "ranges_m": bad}))
+
+
+def test_scan_with_no_return_at_all_is_valid(make_scan: ScanFactory) -> None:
+    """Every beam +inf (or at range_max_m): open space all round, a good scan."""
+    base = make_scan(n=4)
+    for ranges in (np.full(4, np.inf), np.full(4, base.range_max_m)):
+        got = decode_scan_checked(encode_scan(Scan(**{**base.__dict__, "ranges_m": ranges})))
+        assert got.n_invalidated == 0
+        np.testing.assert_array_equal(got.scan.ranges_m, ranges.astype(np.float32))
+
+
+def _kind_cases(good: bytes) -> list[tuple[object, str, str]]:
+    """(payload, declared encoding, expected kind)."""
+    enc = codec.SCAN_ENCODING
+    return [
+        ("text", enc, "garbage"),
+        (b"", enc, "garbage"),
+        (b"\xde\xad\xbe\xef not a scan " * 4, enc, "garbage"),
+        (good[:73] + b"body\xfffrd" + good[81:], enc, "garbage"),
+        (good, "application/json", "encoding"),
+        (good, "application/octet-stream;coaa.scan.v2", "encoding"),
+        (_patch(good, "<H", 4, 2), enc, "version"),
+        (good[:-4], enc, "size"),
+        (good + b"\0\0\0\0", enc, "size"),
+        (_patch(good, "<I", 8, 1_000_000), enc, "size"),
+        (_patch(good, "<H", 6, 82), enc, "size"),
+        (_patch(good, "<d", 16, math.nan), enc, "field"),
+        (_patch(good, "<d", 48, 0.1), enc, "field"),
+        (_with_ranges(good, np.full(8, np.nan)), enc, "no_valid_range"),
+    ]
+
+
+def test_every_refusal_has_its_kind(make_scan: ScanFactory) -> None:
+    for payload, encoding, kind in _kind_cases(encode_scan(make_scan(n=8))):
+        with pytest.raises(codec.BadScan) as err:
+            check_scan_encoding(encoding)
+            decode_scan(payload)
+        assert err.value.kind.value == kind, (payload, encoding)
+        assert isinstance(err.value, PayloadError)
 
 
 # --- rejections ----------------------------------------------------------------------------
