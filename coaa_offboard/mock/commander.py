@@ -20,6 +20,14 @@ from pymavlink.dialects.v20 import common as mavlink
 from coaa_offboard.mock.config import MockConfig
 from coaa_offboard.mock.estimator import EstimatorError
 from coaa_offboard.mock.geo import GeoPoint, ned_to_geodetic
+from coaa_offboard.mock.geofence import (
+    FenceShape,
+    GeofenceMonitor,
+    GfAction,
+    check_position,
+    fence_shapes,
+)
+from coaa_offboard.mock.mission_protocol import FENCE, MissionManager
 from coaa_offboard.mock.modes import (
     AutoLimits,
     HoldTask,
@@ -90,6 +98,9 @@ class Px4Commander:
     _home_ned: tuple[float, float, float]
     _battery_warned: int
     _acc_f: list[float]
+    missions: MissionManager
+    geofence: GeofenceMonitor
+    _fence_cache: tuple[int, list[FenceShape]]
 
     # Given by AutopilotCore.
     @property
@@ -294,17 +305,28 @@ class Px4Commander:
         if not self.armed:
             return
         # Offboard loss: COM_OF_LOSS_T, then COM_OBL_RC_ACT (pilot modes, with no RC here,
-        # fall through to NAV_RCL_ACT).
-        if self.mode is Px4Mode.OFFBOARD and self._offboard is not None:
+        # fall through to NAV_RCL_ACT). PX4 watches the stream while the user's mode is
+        # OFFBOARD, also in a geofence HOLD: a loss there takes the loss action if it is
+        # more severe than the HOLD (recorded: RTL 1.85 s after the geofence HOLD).
+        gf_hold = (
+            self.mode is Px4Mode.HOLD
+            and self.mode_after_disarm is Px4Mode.OFFBOARD
+            and (self.geofence.active is GfAction.HOLD or self.geofence.delayed is not None)
+        )
+        if (self.mode is Px4Mode.OFFBOARD or gf_hold) and self._offboard is not None:
             age = now - self._offboard.t_s
             if age > self.params["COM_OF_LOSS_T"] + OFFBOARD_LOSS_DETECT_S:
-                self.statustext(SEVERITY_CRITICAL, "Failsafe activated")
-                self.failsafe_active = True
                 action = Px4Mode.LAND if self.position_lost else self._offboard_loss_mode()
-                if action is None:
-                    self._disarm("Disarmed by failsafe")
-                else:
-                    self._enter_mode(action)
+                if not (gf_hold and action is Px4Mode.HOLD):
+                    self.statustext(SEVERITY_CRITICAL, "Failsafe activated")
+                    self.failsafe_active = True
+                    if gf_hold:
+                        self._geofence_superseded(action)
+                    if action is None:
+                        self._disarm("Disarmed by failsafe")
+                    else:
+                        self._enter_mode(action)
+        self._geofence_step(now)
         if (
             isinstance(self._task, TakeoffTask)
             and self.mode is Px4Mode.TAKEOFF
@@ -329,6 +351,85 @@ class Px4Commander:
             and now - self._landed_t > self.params["COM_DISARM_LAND"] > 0.0
         ):
             self._disarm("Disarmed by landing")
+
+    # -- geofence ------------------------------------------------------------------
+
+    def _fence(self) -> list[FenceShape]:
+        """The stored fence's shapes (parsed again only when the list changed)."""
+        crc = self.missions.crc[FENCE]
+        items = self.missions.items[FENCE]
+        key = hash((crc, len(items)))
+        if self._fence_cache[0] != key:
+            self._fence_cache = (key, fence_shapes(items))
+        return self._fence_cache[1]
+
+    def geofence_breached(self) -> bool:
+        """The latest geofence check's result (PX4's ``geofence_breached`` flag)."""
+        return self.geofence.breach.any
+
+    def _gf_action(self) -> GfAction:
+        value = int(self.params["GF_ACTION"])
+        return GfAction(value) if value in GfAction._value2member_map_ else GfAction.WARN
+
+    def _geofence_step(self, now: float) -> None:
+        """The navigator's check every 0.2 s and the commander's action on a breach."""
+        gf = self.geofence
+        action = self._gf_action()
+        if action is not GfAction.NONE and gf.due(now):
+            est = self._estimated_state().position_ned_m
+            position = ned_to_geodetic(
+                self.config.home, float(est[0]), float(est[1]), float(est[2])
+            )
+            breach = check_position(
+                self._fence(),
+                position,
+                self.home,
+                self.params["GF_MAX_HOR_DIST"],
+                self.params["GF_MAX_VER_DIST"],
+            )
+            if gf.check(now, breach) and self.armed:
+                for text in breach.texts():
+                    self.statustext(SEVERITY_CRITICAL, text)
+                self._geofence_action(action, now, (float(est[0]), float(est[1]), float(est[2])))
+        delayed = gf.pop_delayed(now)
+        if delayed is not None and self.armed:
+            self.statustext(SEVERITY_CRITICAL, "Failsafe activated")
+            self._enter_mode(Px4Mode.RTL if delayed is GfAction.RETURN else Px4Mode.LAND)
+
+    def _geofence_action(
+        self, action: GfAction, now: float, at_ned_m: tuple[float, float, float]
+    ) -> None:
+        gf = self.geofence
+        if action is GfAction.WARN:
+            return
+        gf.active = action
+        self.failsafe_active = True
+        if action is GfAction.HOLD:
+            self.statustext(SEVERITY_CRITICAL, "Failsafe activated")
+            gf.hold_point_ned_m = at_ned_m
+            self._enter_mode(Px4Mode.HOLD, hold_ned_m=at_ned_m)
+        elif action is GfAction.TERMINATE:
+            self._disarm("Failsafe activated")
+        else:
+            delay_s = float(self.params["COM_FAIL_ACT_T"])
+            if delay_s > 0.1:
+                self.statustext(
+                    SEVERITY_CRITICAL,
+                    f"Failsafe activated: entering Hold for {int(delay_s + 0.5)} seconds",
+                )
+                gf.delayed = (action, now + delay_s)
+                self._enter_mode(Px4Mode.HOLD)
+            else:
+                self.statustext(SEVERITY_CRITICAL, "Failsafe activated")
+                self._enter_mode(Px4Mode.RTL if action is GfAction.RETURN else Px4Mode.LAND)
+
+    def _geofence_superseded(self, action: Px4Mode | None) -> None:
+        """A more severe failsafe took over from the geofence HOLD; a pending LAND stays
+        pending behind an RTL (LAND is the more severe), anything else ends."""
+        gf = self.geofence
+        if not (action is Px4Mode.RTL and gf.delayed and gf.delayed[0] is GfAction.LAND):
+            gf.delayed = None
+        gf.hold_point_ned_m = None
 
     def _land_detector(self, now: float) -> None:
         m = self._model
@@ -363,6 +464,8 @@ class Px4Commander:
         user intention, kept for after disarming unless :func:`stored_as_user_intention`
         says no); failsafes pass False."""
         self.mode = mode
+        if user:
+            self.geofence.clear()  # PX4: a user mode change ends the geofence failsafe
         if user and stored_as_user_intention(mode):
             self.mode_after_disarm = mode
         s = self._estimated_state()
@@ -390,6 +493,8 @@ class Px4Commander:
     def _prearm_ok(self) -> bool:
         if not self._ready or self.position_lost:
             return False
+        if self._gf_action() is not GfAction.NONE and self.geofence.breach.any:
+            return False  # PX4's arming check "Geofence violation"
         return not (self.mode is Px4Mode.OFFBOARD and not self.offboard_available())
 
     def _arm(self, msg: Any, link: int | None, force: bool) -> None:
@@ -421,6 +526,7 @@ class Px4Commander:
         self._model.set_armed(False)
         self._arm_t = None
         self.failsafe_active = False
+        self.geofence.clear()
         self._logging = False  # PX4 stops logging at disarm (SYS_STATUS bit 0x1000000)
         self.statustext(SEVERITY_INFO, reason)
         # PX4's commander returns to the user intention (UserModeIntention::onDisarm): after

@@ -22,6 +22,7 @@ from coaa_offboard.mock.config import MockConfig
 from coaa_offboard.mock.estimator import EstimatorError
 from coaa_offboard.mock.ftp import FtpServer
 from coaa_offboard.mock.geo import GeoPoint, ned_to_geodetic
+from coaa_offboard.mock.geofence import FenceShape, GeofenceMonitor
 from coaa_offboard.mock.mission_protocol import MissionManager
 from coaa_offboard.mock.modes import (
     HoldTask,
@@ -246,6 +247,9 @@ class AutopilotCore(Px4Commander):
         }
         # The ground-station side: missions, fence and rally points; MAVLink FTP.
         self.missions = MissionManager(self._send, self.statustext, self.sysid, self.compid)
+        # PX4's geofence on the stored fence items (checked every 0.2 s, GF_ACTION).
+        self.geofence = GeofenceMonitor()
+        self._fence_cache: tuple[int, list[FenceShape]] = (hash((0, 0)), [])
         self.ftp = FtpServer(None, self.sysid, self.compid)
 
     # -- ground truth ---------------------------------------------------------------
@@ -546,6 +550,7 @@ class AutopilotCore(Px4Commander):
                 )
                 return RESULT_TEMPORARILY_REJECTED
             self.failsafe_active = False
+            self.geofence.clear()
             self.mode = Px4Mode.OFFBOARD
             self.mode_after_disarm = Px4Mode.OFFBOARD
             return RESULT_ACCEPTED
@@ -554,8 +559,11 @@ class AutopilotCore(Px4Commander):
             self.statustext(SEVERITY_CRITICAL, f"Switching to {name} is currently not available")
             return RESULT_TEMPORARILY_REJECTED
         self.failsafe_active = False
+        self.geofence.clear()
         if mode is not self.mode or mode is not Px4Mode.HOLD:
             self._enter_mode(mode, user=True)
+        else:
+            self.mode_after_disarm = mode  # HOLD asked for in a failsafe HOLD: the user's now
         return RESULT_ACCEPTED
 
     def _commander_set_mode(self, p: list[float]) -> int:
