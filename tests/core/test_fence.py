@@ -82,8 +82,13 @@ def test_signed_distance_grid_is_exact_within_its_band(res: float) -> None:
     assert np.abs(np.clip(exact, -band, band) - sd).max() < 1e-9
     blocked = fence.rasterise(spec, 2.0)
     assert np.array_equal(blocked, exact < 2.0)
-    layer, outside = Fence(fence.inclusion_polygons, fence.exclusion_polygons,
-                           fence.inclusion_circles, fence.exclusion_circles, 1.5).layers(spec)
+    layer, outside = Fence(
+        fence.inclusion_polygons,
+        fence.exclusion_polygons,
+        fence.inclusion_circles,
+        fence.exclusion_circles,
+        1.5,
+    ).layers(spec)
     assert np.array_equal(layer, exact < 1.5) and np.array_equal(outside, exact < 0.0)
 
 
