@@ -32,7 +32,7 @@ YAML_SUFFIXES = (".yaml", ".yml")
 PLAN_SUFFIXES = (".plan",)
 
 # Tags of pydantic discriminated unions; they appear in error locations but not in files.
-_UNION_TAGS = frozenset(("local_ned", "geodetic", *schema.WORLD_TYPES))
+_UNION_TAGS = frozenset(("local_ned", "geodetic", *schema.WORLD_TYPES, *schema.FENCE_TAGS))
 
 
 def _all_field_names() -> frozenset[str]:

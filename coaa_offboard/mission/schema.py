@@ -223,6 +223,8 @@ Vertex = Annotated[
 
 
 FenceAction = Literal["hold", "return", "land"]
+FENCE_TAGS = ("fence_polygon", "fence_circle")
+"""Tags of the fences: union (in pydantic's error locations, not in files)."""
 
 
 class FencePolygonSpec(BaseModel):
@@ -253,19 +255,20 @@ class FenceCircleSpec(BaseModel):
 def _fence_kind(value: Any) -> str | None:
     if isinstance(value, dict):
         if "polygon" in value:
-            return "polygon"
+            return "fence_polygon"
         if "center" in value or "radius_m" in value:
-            return "circle"
+            return "fence_circle"
         return None
     if isinstance(value, FencePolygonSpec):
-        return "polygon"
+        return "fence_polygon"
     if isinstance(value, FenceCircleSpec):
-        return "circle"
+        return "fence_circle"
     return None
 
 
 FenceShape = Annotated[
-    Annotated[FencePolygonSpec, Tag("polygon")] | Annotated[FenceCircleSpec, Tag("circle")],
+    Annotated[FencePolygonSpec, Tag("fence_polygon")]
+    | Annotated[FenceCircleSpec, Tag("fence_circle")],
     Discriminator(
         _fence_kind,
         custom_error_type="fence_kind",
