@@ -56,8 +56,11 @@ REST_M_S = 0.3
 OBSERVE_AFTER_S = 6.0
 """The mock keeps flying this long after the app exits (what PX4 does next) [s]."""
 BENIGN_EVENTS = frozenset(
-    {"astar", "planner", "home", "takeoff_short", "px4_failsafe_params", "at_rest"}
-)
+    {
+        "astar", "planner", "home", "takeoff_short", "px4_failsafe_params", "at_rest",
+        "jit_warmup", "not_at_rest",
+    }
+)  # fmt: skip
 """flight.jsonl events that are not an alarm (everything else after an injection is)."""
 
 
@@ -245,11 +248,25 @@ def read_log(log_dir: Path) -> tuple[list[dict[str, Any]], dict[str, Any] | None
     return records, summary, complete and bool(records)
 
 
-def first_alarm(records: list[dict[str, Any]], after_s: float) -> dict[str, Any] | None:
-    """The first flight.jsonl event at or after ``after_s`` that is not benign."""
+def first_alarm(
+    records: list[dict[str, Any]], after_s: float, *, names: frozenset[str] | None = None
+) -> dict[str, Any] | None:
+    """The first flight.jsonl event at or after ``after_s`` that is not benign (or, with
+    ``names``, whose name is one of them)."""
     for r in records:
-        late = r.get("type") == "event" and r.get("t_s", -math.inf) >= after_s
-        if late and r.get("name", r.get("event")) not in BENIGN_EVENTS:
+        if r.get("type") != "event" or r.get("t_s", -math.inf) < after_s:
+            continue
+        name = r.get("name")
+        if (name in names) if names is not None else (name not in BENIGN_EVENTS):
+            return r
+    return None
+
+
+def replan_event(records: list[dict[str, Any]], after_s: float) -> dict[str, Any] | None:
+    """The first planner replan (a blocked leg or path) at or after ``after_s``."""
+    for r in records:
+        what = str(r.get("what", ""))
+        if r.get("name") == "planner" and what.startswith("replan") and r["t_s"] >= after_s:
             return r
     return None
 
@@ -320,17 +337,34 @@ def judge(
     seq = mode_sequence(modes[after])
     row.final_mode = str(modes[-1])
     # Detection.
-    alarm = first_alarm(records, t_inj - (0.0 if not preflight else 1.0))
+    if preflight:
+        alarm = first_alarm(records, t_inj, names=frozenset({"abort"}))
+    elif marks.mover is not None:
+        alarm = replan_event(records, t_inj)
+    else:
+        alarm = first_alarm(records, t_inj)
     if marks.detected_by_px4:
         left = np.nonzero(after & (modes != "OFFBOARD"))[0]
         row.detected = left.size > 0
         row.detection_s = round(float(t[left[0]] - t_inj), 3) if left.size else None
+    elif marks.mover is not None and alarm is None:
+        # The vector field swerves without a replan: the first time the vehicle left the
+        # route (its east at the injection) by more than 1 m.
+        swerve = np.nonzero(after & (np.abs(p[:, 1] - p[k0, 1]) > 1.0))[0]
+        row.detected = swerve.size > 0
+        row.detection_s = round(float(t[swerve[0]] - t_inj), 3) if swerve.size else None
+        row.extra["alarm"] = "left the route by > 1 m (avoidance)" if swerve.size else None
     elif alarm is not None:
         row.detected = True
         row.detection_s = round(float(alarm["t_s"]) - t_inj, 3)
-        row.extra["alarm"] = _event_name(alarm)
+        row.extra["alarm"] = _event_name(alarm) + (
+            f" ({alarm['what']})" if alarm.get("what") else ""
+        )
     else:
         row.detected = False
+    row.extra["events_after"] = sorted(
+        {_event_name(r) for r in records if r.get("type") == "event" and r["t_s"] >= t_inj}
+    )
     # Travel after the fault until at rest (a stop is the expected response).
     if exit_reason != "mission_complete" and not preflight:
         rest = np.nonzero((t >= t_inj + 0.3) & (speed < REST_M_S))[0]
@@ -338,6 +372,10 @@ def judge(
         d = np.hypot(p[k0 : k1 + 1, 0] - p[k0, 0], p[k0 : k1 + 1, 1] - p[k0, 1])
         row.stale_travel_m = round(float(d.max()), 2) if d.size else None
         row.extra["at_rest_after_s"] = round(float(t[k1] - t_inj), 2) if rest.size else None
+        if row.detection_s is not None:
+            kd = min(int(np.searchsorted(t, t_inj + row.detection_s)), k1)
+            dd = np.hypot(p[kd : k1 + 1, 0] - p[kd, 0], p[kd : k1 + 1, 1] - p[kd, 1])
+            row.extra["travel_after_detection_m"] = round(float(dd.max()), 2) if dd.size else None
         later = np.hypot(p[k0:, 0] - p[k0, 0], p[k0:, 1] - p[k0, 1])
         row.extra["max_distance_to_end_m"] = round(float(later.max()), 2)
         row.extra["climb_m"] = round(float(alt[k0:].max() - alt[k0]), 2)
@@ -370,6 +408,10 @@ def judge(
         row.extra["fence_breach_m"] = round(max(out), 2) if out else 0.0
     if summary is not None:
         row.extra["summary_exit_reason"] = summary.get("exit_reason")
+    np.savez_compressed(
+        log_dir / "truth.npz", t_s=t - t_inj, ned_m=p, speed_m_s=speed, alt_m=alt,
+        mode=modes.astype(str),
+    )  # fmt: skip
     if records:
         row.extra["log_last_t_s"] = round(float(records[-1].get("t_s", math.nan)) - t_inj, 3)
     row.extra["modes_after"] = seq
@@ -811,7 +853,7 @@ def print_table(rows: list[FaultRow], title: str) -> None:
             _fmt(r.collisions), _fmt(r.min_clearance_m), _fmt(r.log_complete),
             r.error or _fmt(r.exit_reason),
         )  # fmt: skip
-    Console().print(table)
+    Console(width=None if sys.stdout.isatty() else 160).print(table)
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
