@@ -22,10 +22,12 @@ Vectors are (north, east) in metres, per docs/frames.md.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
+from numba import njit
 from numpy.typing import ArrayLike, NDArray
 from scipy import ndimage
 
@@ -99,6 +101,52 @@ def _polygon_signed(poly: FencePolygon, n: FloatArray, e: FloatArray) -> FloatAr
     return out
 
 
+@njit(cache=True, nogil=True)
+def _signed_kernel(
+    n: FloatArray,
+    e: FloatArray,
+    edges: FloatArray,
+    poly_start: NDArray[np.int64],
+    poly_sign: FloatArray,
+    circles: FloatArray,
+    out: FloatArray,
+) -> None:  # pragma: no cover (compiled; covered through Fence.signed_distances_m)
+    """The fence's signed distance at each point, into ``out``: for every polygon (edges
+    ``edges[poly_start[k]:poly_start[k + 1]]`` as rows n0, e0, n1, e1, sign +1 inclusion,
+    -1 exclusion) and every circle (rows n, e, radius, sign), the minimum of sign times the
+    signed distance (positive inside the shape). Compiled: the planner asks for a few points
+    every tick, where numpy's per-call overhead dominated (1 ms a tick, measured)."""
+    for p in range(n.shape[0]):
+        pn = n[p]
+        pe = e[p]
+        best = math.inf
+        for k in range(poly_sign.shape[0]):
+            dmin = math.inf
+            inside = False
+            for q in range(poly_start[k], poly_start[k + 1]):
+                an = edges[q, 0]
+                ae = edges[q, 1]
+                bn = edges[q, 2]
+                be = edges[q, 3]
+                dn = bn - an
+                de = be - ae
+                len2 = dn * dn + de * de
+                t = 0.0
+                if len2 > 0.0:
+                    t = ((pn - an) * dn + (pe - ae) * de) / len2
+                    t = min(1.0, max(0.0, t))
+                d = math.hypot(pn - an - t * dn, pe - ae - t * de)
+                dmin = min(dmin, d)
+                if (an > pn) != (bn > pn) and pe < ae + (pn - an) * de / dn:
+                    inside = not inside
+            sd = dmin if inside else -dmin
+            best = min(best, poly_sign[k] * sd)
+        for c in range(circles.shape[0]):
+            sd = circles[c, 2] - math.hypot(pn - circles[c, 0], pe - circles[c, 1])
+            best = min(best, circles[c, 3] * sd)
+        out[p] = best
+
+
 def _circle_signed(circle: FenceCircle, n: FloatArray, e: FloatArray) -> FloatArray:
     """Signed distance of points to a circle, positive inside [m]."""
     cn, ce = circle.center_ne_m
@@ -127,6 +175,9 @@ class Fence:
     _shapes: tuple[tuple[FencePolygon | FenceCircle, bool], ...] = field(
         init=False, repr=False, compare=False
     )
+    _packed: tuple[FloatArray, NDArray[np.int64], FloatArray, FloatArray] = field(
+        init=False, repr=False, compare=False
+    )
 
     def __post_init__(self) -> None:
         if not (np.isfinite(self.margin_m) and self.margin_m >= 0.0):
@@ -137,6 +188,27 @@ class Fence:
         shapes += [(p, False) for p in self.exclusion_polygons]
         shapes += [(c, False) for c in self.exclusion_circles]
         object.__setattr__(self, "_shapes", tuple(shapes))
+        # Flat arrays for the compiled query.
+        rows: list[FloatArray] = []
+        starts = [0]
+        signs: list[float] = []
+        circles: list[tuple[float, float, float, float]] = []
+        for shape_, inclusion in shapes:
+            sign = 1.0 if inclusion else -1.0
+            if isinstance(shape_, FencePolygon):
+                a, b = shape_.edges
+                rows.append(np.hstack([a, b]))
+                starts.append(starts[-1] + a.shape[0])
+                signs.append(sign)
+            else:
+                circles.append((*shape_.center_ne_m, shape_.radius_m, sign))
+        packed = (
+            np.vstack(rows) if rows else np.zeros((0, 4)),
+            np.asarray(starts, dtype=np.int64),
+            np.asarray(signs, dtype=np.float64),
+            np.asarray(circles, dtype=np.float64).reshape(-1, 4),
+        )
+        object.__setattr__(self, "_packed", packed)
 
     @property
     def empty(self) -> bool:
@@ -164,19 +236,34 @@ class Fence:
         n_in = np.asarray(north_m, dtype=np.float64)
         shape = n_in.shape
         n = n_in.reshape(-1)
-        e = np.broadcast_to(np.asarray(east_m, dtype=np.float64), shape).reshape(-1)
+        e_in = np.asarray(east_m, dtype=np.float64)
+        if e_in.shape != shape:
+            e_in = np.broadcast_to(e_in, shape)
+        e = e_in.reshape(-1)
         out = np.full(n.shape[0], np.inf)
-        for shape_, inclusion in self._shapes:
-            if isinstance(shape_, FencePolygon):
-                s = _polygon_signed(shape_, n, e)
-            else:
-                s = _circle_signed(shape_, n, e)
-            np.minimum(out, s if inclusion else -s, out=out)
+        if self._shapes:
+            edges, starts, signs, circles = self._packed
+            _signed_kernel(
+                np.ascontiguousarray(n), np.ascontiguousarray(e), edges, starts, signs, circles, out
+            )
         return out.reshape(shape)
 
     def signed_distance_m(self, north_m: float, east_m: float) -> float:
         """Signed distance of one point to the fence, negative outside [m]."""
-        return float(self.signed_distances_m(np.array([north_m]), np.array([east_m]))[0])
+        if not self._shapes:
+            return math.inf
+        out = np.empty(1)
+        edges, starts, signs, circles = self._packed
+        _signed_kernel(
+            np.array([float(north_m)]),
+            np.array([float(east_m)]),
+            edges,
+            starts,
+            signs,
+            circles,
+            out,
+        )
+        return float(out[0])
 
     def contains_points(self, north_m: ArrayLike, east_m: ArrayLike) -> BoolArray:
         """True where points are inside the allowed region (on the boundary counts)."""
