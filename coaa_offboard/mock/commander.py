@@ -302,6 +302,7 @@ class Px4Commander:
             self._set_home()
             self._send(self._gps_global_origin())
         self._land_detector(now)
+        self._geofence_step(now)  # also disarmed: PX4 refuses to arm outside the fence
         if not self.armed:
             return
         # Offboard loss: COM_OF_LOSS_T, then COM_OBL_RC_ACT (pilot modes, with no RC here,
@@ -326,7 +327,6 @@ class Px4Commander:
                         self._disarm("Disarmed by failsafe")
                     else:
                         self._enter_mode(action)
-        self._geofence_step(now)
         if (
             isinstance(self._task, TakeoffTask)
             and self.mode is Px4Mode.TAKEOFF
