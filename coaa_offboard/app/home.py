@@ -128,6 +128,15 @@ def check_home(mission: Mission, home: VehicleHome, *, ignore_mismatch: bool = F
             f"mission {name!r}: the vehicle's home {here} is outside the geofence: planned "
             "for another field? Not arming"
         )
+    zones = mission.fence(home)
+    worst = None if zones is None else zones.nearest_violation(*origin_ne)
+    if worst is not None:
+        shape, inclusion, _ = worst
+        raise HomeMismatch(
+            f"mission {name!r}: the vehicle's home {here} is "
+            f"{'outside' if inclusion else 'inside'} {shape.name}: planned for another field? "
+            "Not arming"
+        )
     return HomeUsed(home, mission.home, offset, overridden)
 
 

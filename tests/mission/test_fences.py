@@ -160,3 +160,23 @@ fences:
     )
     assert (n1 - n0, e1 - e0) == pytest.approx((5.0, -3.0))
     assert about_vehicle.exclusion_circles[0].radius_m == 10.0
+
+
+def test_vehicle_home_inside_an_exclusion_is_refused(tmp_path: Path) -> None:
+    from coaa_offboard.app.home import check_home
+    from coaa_offboard.errors import HomeMismatch
+
+    text = """\
+version: 1
+name: geo
+frame: geodetic
+altitude_m: 5.0
+waypoints:
+  - {lat_deg: 47.3979, lon_deg: 8.5457}
+fences:
+  - {name: shed, inclusion: false, center: {lat_deg: 47.3976, lon_deg: 8.5450}, radius_m: 8.0}
+"""
+    m = load_mission(write(tmp_path, text))
+    check_home(m, VehicleHome(47.397742, 8.545594))  # 55 m from the shed: fine
+    with pytest.raises(HomeMismatch, match=r"is inside fences\[0\] \('shed'\)"):
+        check_home(m, VehicleHome(47.39761, 8.54501))
