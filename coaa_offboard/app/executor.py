@@ -619,6 +619,8 @@ class Executor:
         self._last_sp: OffboardSetpoint | None = None
         self._exit_hold: OffboardSetpoint | None = None
         self._exit_action: Action = "hold"
+        self._task_error: BaseException | None = None
+        self._hold_since_s = math.inf
         self.exit_hold_s: float | None = None
         """Clock time of the hold sent on the way out of an error (None: none was needed)."""
 
@@ -651,31 +653,39 @@ class Executor:
                 async with asyncio.TaskGroup() as tg:
                     try:
                         await self._fly(tg)
-                    finally:
-                        for task in self._tasks:  # telemetry and replans end with the flight
-                            task.cancel()
-            except* (FlightError, SensorError) as group:
-                error = group.exceptions[0]
+                    except (FlightError, SensorError) as exc:
+                        error = exc
+                    except Exception as exc:
+                        error = self._internal_fault(exc)
+                    if error is not None and self._commanding:
+                        await self._safe_exit(error)  # telemetry still runs
+                    for task in self._tasks:  # telemetry and replans end with the flight
+                        task.cancel()
+            except* (FlightError, SensorError) as group:  # from a task of the flight
+                error = error if error is not None else group.exceptions[0]
             except* Exception as group:
-                exc = group.exceptions[0]
-                _log.error("internal error in %s", self.state.value, exc_info=exc)
-                fault = InternalFault(
-                    f"internal error ({type(exc).__name__}: {exc}); holding position, "
-                    "switching to HOLD"
-                )
-                fault.__cause__ = exc
-                error = error if error is not None else fault
-            if error is not None and self._commanding:
-                await self._safe_exit(error)
+                error = error if error is not None else self._internal_fault(group.exceptions[0])
+            if error is not None and self._commanding and self.exit_hold_s is None:
+                await self._safe_exit(error)  # (a task failed: telemetry has stopped too)
         finally:
             # Cancelled, or the safe exit itself failed: never leave a moving setpoint.
             if self._commanding and (self._last_sp is None or not self._last_sp.hold):
                 self._send_exit_hold(self.autopilot.telemetry())
             if self.watchdog is not None and not self._commanding:
                 self.watchdog.disarm()
+            for task in self._tasks:
+                task.cancel()
             self._planner_pool.shutdown(wait=False, cancel_futures=True)
             self._astar_pool.shutdown(wait=False, cancel_futures=True)
         return self._result(error)
+
+    def _internal_fault(self, exc: BaseException) -> InternalFault:
+        _log.error("internal error in %s", self.state.value, exc_info=exc)
+        fault = InternalFault(
+            f"internal error ({type(exc).__name__}: {exc}); holding position, switching to HOLD"
+        )
+        fault.__cause__ = exc
+        return fault
 
     def close(self) -> None:
         """Stop the command watchdog (call just before the autopilot link closes)."""
@@ -692,18 +702,27 @@ class Executor:
         now = self.clock.now()
         fresh = tel.updated_s is not None and now - tel.updated_s <= self.config.link_timeout_s
         self.exit_hold_s = now
+        speed = math.hypot(*tel.velocity_ned_m_s[:2])
+        # Already holding one point (no scans, a planner stall) for a rest dwell, or slow:
+        # no need to brake first.
+        held = (
+            self._last_sp is not None
+            and self._last_sp.hold
+            and self._hold_point is not None
+            and (
+                speed < self.config.rest_speed_m_s
+                or now - self._hold_since_s >= self.config.rest_dwell_s
+            )
+        )
         self.recorder.event(
             now,
             "safe_exit",
             reason=exit_reason_of(error),
             telemetry="fresh" if fresh else "stale",
             mode=tel.mode.value,
+            speed_m_s=round(speed, 2),
+            holding=held,
         )
-        held = (
-            self._last_sp is not None
-            and self._last_sp.hold
-            and math.hypot(*tel.velocity_ned_m_s[:2]) < self.config.rest_speed_m_s
-        )  # already holding (no scans, planner stall) and slow: no need to brake first
         if fresh and tel.mode is Mode.OFFBOARD and not held:
             try:
                 async with asyncio.timeout(self.config.settle_timeout_s + 1.0):
@@ -1028,6 +1047,7 @@ class Executor:
     def _hold_here(self, tel: Telemetry, why: str) -> OffboardSetpoint:
         if self._hold_point is None:
             self._hold_point = (tel.position_ned_m[0], tel.position_ned_m[1])
+            self._hold_since_s = self.clock.now()
         self._shaper.reset()  # moving again starts the anchor at the vehicle
         self._holding_why = why
         self.progress.holding = why
@@ -1058,7 +1078,11 @@ class Executor:
     async def _solve(self, request: ReplanRequest) -> None:
         loop = asyncio.get_running_loop()
         t0 = self.clock.now()
-        result = await loop.run_in_executor(self._astar_pool, request.solve)
+        try:
+            result = await loop.run_in_executor(self._astar_pool, request.solve)
+        except Exception as exc:  # raised by the control loop's next tick, which holds
+            self._task_error = exc
+            return
         self._plans.append(result)
         self.recorder.event(
             self.clock.now(),
@@ -1126,6 +1150,8 @@ class Executor:
                             "position, switching to HOLD"
                         ),
                     )
+            if self._task_error is not None:
+                raise self._task_error  # an A* solve failed: an internal error
             if self._stop_event.is_set():
                 await self._stop_flight(tel)
             self._check_link_and_mode(tel, now)
