@@ -205,6 +205,7 @@ def run_mission(
     config: SimConfig | None = None,
     waypoints: Sequence[Waypoint] | None = None,
     start_ne_m: tuple[float, float] | None = None,
+    fence: Fence | None = None,
 ) -> RunResult:
     """Fly one mission in ``world``; the planner starts knowing nothing (or the prior map).
 
@@ -220,6 +221,8 @@ def run_mission(
         Mission; defaults to the world's suggested waypoints and goal.
     start_ne_m
         Take-off position; defaults to the world's start.
+    fence
+        A fence in the world's frame, enforced by the planner; default ``config.fence``.
     """
     cfg = config or SimConfig()
     if waypoints is None:
@@ -228,7 +231,7 @@ def run_mission(
     grid = OccupancyGrid(map_spec_for(world, cfg.map_resolution_m, cfg.map_margin_m))
     if cfg.prior_map is not None:
         grid.load_prior(cfg.prior_map)
-    fence = cfg.fence
+    fence = fence if fence is not None else cfg.fence
     planner = make_planner(params, grid, waypoints, cfg.algorithm, cfg.vehicle.radius_m, fence)
     fence_breaches = 0
     fence_holds = 0

@@ -45,8 +45,8 @@ def test_a_target_beyond_the_fence_stops_the_vehicle_before_it() -> None:
     east = world.spec.n_cols * world.spec.resolution_m
     fence = fence_from_shapes([_box(1.0, 40.0, 1.0, east - 1.0)])
     params = PlannerParams(trigger=Trigger.PAPER, stuck_window_s=50.0)
-    cfg = SimConfig(fence=fence, state_delay_ticks=1, command_delay_ticks=1, max_time_s=30.0)
-    r = run_mission(world, params, cfg, waypoints=[Waypoint(60.0, 10.0)])
+    cfg = SimConfig(state_delay_ticks=1, command_delay_ticks=1, max_time_s=30.0)
+    r = run_mission(world, params, cfg, waypoints=[Waypoint(60.0, 10.0)], fence=fence)
     north = float(r.trajectory_ne_m[:, 0].max())
     print(
         f"target beyond the fence: northmost {north:.2f} m (fence at 40 m), breaches "
