@@ -63,7 +63,8 @@ from typing import IO, Any, Protocol
 from coaa_offboard.errors import ConfigError, FlightError
 
 # seq (odd while written), beat time, position sample time [s, monotonic], position NED
-# [m], velocity NED [m/s], yaw [deg], altitude setpoint (down) [m], flags.
+# [m], velocity NED [m/s], yaw [deg], altitude setpoint (down) [m], flags (bit 0
+# commanding; bits 8-15 and 16-23 the autopilot's system and component id, 0 unknown).
 _RECORD = struct.Struct("<Q d d 3d 3d d d Q")
 _SEQ = struct.Struct("<Q")
 _BODY_OFFSET = _SEQ.size
@@ -109,6 +110,7 @@ class Heartbeat:
     yaw_deg: float
     down_setpoint_m: float
     commanding: bool
+    target: tuple[int, int] = (0, 0)
 
 
 class HeartbeatWriter:
@@ -124,6 +126,14 @@ class HeartbeatWriter:
         self._clock = clock
         self._seq = 0
         self._released = False
+        self._target_bits = 0
+
+    def set_target(self, system_id: int, component_id: int = 1) -> None:
+        """The autopilot's MAVLink ids as the app found them (once, after connecting;
+        MAVSDK's ``System.get_system_id()``); the guardian addresses its commands there."""
+        if not (0 < system_id < 256 and 0 < component_id < 256):
+            raise ValueError(f"MAVLink ids must be 1-255, got {system_id}/{component_id}")
+        self._target_bits = (system_id << 8) | (component_id << 16)
 
     def beat(
         self,
@@ -139,7 +149,7 @@ class HeartbeatWriter:
         None: now) and whether the app is commanding in OFFBOARD. A beat after
         :meth:`release` keeps the flag cleared (once released, always released)."""
         now = self._clock()
-        flags = FLAG_COMMANDING if commanding and not self._released else 0
+        flags = (FLAG_COMMANDING if commanding and not self._released else 0) | self._target_bits
         self._write(
             now,
             now if position_s is None else position_s,
@@ -156,7 +166,7 @@ class HeartbeatWriter:
         self._released = True
         now = self._clock()
         nan3 = (math.nan, math.nan, math.nan)
-        self._write(now, now, nan3, nan3, math.nan, math.nan, 0)
+        self._write(now, now, nan3, nan3, math.nan, math.nan, self._target_bits)
 
     @property
     def released(self) -> bool:
@@ -203,6 +213,7 @@ def read_heartbeat(buf: mmap.mmap | bytes | bytearray) -> Heartbeat | None:
                 yaw_deg=body[8],
                 down_setpoint_m=body[9],
                 commanding=bool(body[10] & FLAG_COMMANDING),
+                target=((body[10] >> 8) & 0xFF, (body[10] >> 16) & 0xFF),
             )
     return None  # a writer that never finishes a record is a frozen writer
 
@@ -292,6 +303,9 @@ class LinkState:
     speed_m_s: float | None = None
     position_ned_m: tuple[float, float, float] | None = None
     heartbeat_s: float | None = None
+    # Autopilot boot time on this clock: min(arrival - time_boot_ms) over LOCAL_POSITION_NED
+    # [s] (maps the autopilot's log times to the guardian's).
+    boot_s: float | None = None
     acks: list[tuple[int, int]] = field(default_factory=list)
 
 
@@ -352,7 +366,7 @@ class MavlinkLink:
         autopilot: tuple[str, int],
         app_port: tuple[str, int] | None,
         *,
-        target_system: int = 1,
+        target_system: int = 0,
         target_component: int = 1,
         clock: Callable[[], float] = time.monotonic,
     ) -> None:
@@ -361,7 +375,9 @@ class MavlinkLink:
         self._mavlink = mavlink
         self.autopilot = autopilot
         self._app_port = app_port
-        self._target = (target_system, target_component)
+        # 0: not known yet; learned from the autopilot's heartbeat (PX4 SITL instance N is
+        # system N + 1), meanwhile addressed to all (PX4 takes target_system 0).
+        self.target = (target_system, target_component)
         self._clock = clock
         self.state = LinkState()
         self._mav = mavlink.MAVLink(None, srcSystem=GCS_SYSTEM_ID, srcComponent=GCS_COMPONENT_ID)
@@ -371,7 +387,7 @@ class MavlinkLink:
         self._send_sock.setblocking(False)
         self._listen: socket.socket | None = None
         self.listening_on_app_port = False
-        self.datagrams_in = 0
+        self.datagrams_in = {"app_port": 0, "own_port": 0}
 
     def _send(self, msg: Any) -> None:
         buf = msg.pack(self._mav)
@@ -383,7 +399,7 @@ class MavlinkLink:
         boot_ms = int(self._clock() * 1000) & 0xFFFFFFFF
         self._send(
             self._mavlink.MAVLink_set_position_target_local_ned_message(
-                boot_ms, *self._target, MAV_FRAME_LOCAL_NED, TYPE_MASK_POSITION_YAW,
+                boot_ms, *self.target, MAV_FRAME_LOCAL_NED, TYPE_MASK_POSITION_YAW,
                 north_m, east_m, down_m, 0, 0, 0, 0, 0, 0, yaw_rad, 0,
             )
         )  # fmt: skip
@@ -392,7 +408,7 @@ class MavlinkLink:
         base = MAV_MODE_FLAG_CUSTOM | (MAV_MODE_FLAG_SAFETY_ARMED if armed else 0)
         self._send(
             self._mavlink.MAVLink_command_long_message(
-                *self._target, MAV_CMD_DO_SET_MODE, 0,
+                *self.target, MAV_CMD_DO_SET_MODE, 0,
                 base, PX4_MAIN_AUTO, PX4_SUB_LOITER, 0, 0, 0, 0,
             )
         )  # fmt: skip
@@ -419,7 +435,7 @@ class MavlinkLink:
 
     def poll(self) -> None:
         self._try_listen()
-        for sock in (self._listen, self._send_sock):
+        for name, sock in (("app_port", self._listen), ("own_port", self._send_sock)):
             if sock is None:
                 continue
             while True:
@@ -429,14 +445,17 @@ class MavlinkLink:
                     break
                 except OSError:
                     break
-                self.datagrams_in += 1
+                self.datagrams_in[name] += 1
                 for msg in self._mav.parse_buffer(data) or ():
                     self._take(msg)
 
     def _take(self, msg: Any) -> None:
         name = msg.get_type()
         src = (msg.get_srcSystem(), msg.get_srcComponent())
-        if src != self._target:
+        learn = self.target[0] == 0 and name == "HEARTBEAT" and src[1] == self.target[1]
+        if learn and msg.autopilot != MAV_AUTOPILOT_INVALID and msg.type != MAV_TYPE_GCS:
+            self.target = src
+        if src != self.target:
             return
         st = self.state
         if name == "HEARTBEAT":
@@ -446,6 +465,8 @@ class MavlinkLink:
         elif name == "LOCAL_POSITION_NED":
             st.speed_m_s = math.hypot(msg.vx, msg.vy)
             st.position_ned_m = (float(msg.x), float(msg.y), float(msg.z))
+            boot_s = self._clock() - msg.time_boot_ms / 1000.0
+            st.boot_s = boot_s if st.boot_s is None else min(st.boot_s, boot_s)
         elif name == "COMMAND_ACK":
             st.acks.append((int(msg.command), int(msg.result)))
 
@@ -606,7 +627,7 @@ def watch(
     buf: mmap.mmap,
     pipe_fd: int,
     app_pid: int,
-    make_link: Callable[[], Link],
+    make_link: Callable[[tuple[int, int]], Link],
     config: GuardianConfig,
     log: Callable[..., None],
 ) -> int:
@@ -643,7 +664,7 @@ def watch(
             continue
         assert hb is not None
         reason = "app_gone" if not app_alive else "heartbeat_stale"
-        link = make_link()
+        link = make_link(hb.target)
         # Stand down if the app came back while the link opened (nothing was sent yet).
         again = read_heartbeat(buf)
         back = app_alive and again is not None and again.seq != hb.seq
@@ -661,7 +682,12 @@ def watch(
             if paused:
                 _pause(app_pid, signal.SIGCONT)
             link.close()
-        extra = {"listening_on_app_port": getattr(link, "listening_on_app_port", None)}
+        extra = {
+            "listening_on_app_port": getattr(link, "listening_on_app_port", None),
+            "autopilot_boot_s": link.state.boot_s,
+            "target": list(getattr(link, "target", ())),
+            "datagrams_in": getattr(link, "datagrams_in", None),
+        }
         log("done", **report.as_dict(), **extra)
         return 3 if report.hold_confirmed_s is not None else 4
 
@@ -674,7 +700,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--app-pid", type=int, required=True)
     p.add_argument("--connect", required=True, help="the app's MAVLink URL")
     p.add_argument("--autopilot", default=None, help="HOST:PORT of the autopilot")
-    p.add_argument("--target-system", type=int, default=1)
+    p.add_argument("--target-system", type=int, default=0, help="0: learn it")
     p.add_argument("--target-component", type=int, default=1)
     p.add_argument("--config", default="{}", help="GuardianConfig fields as JSON")
     p.add_argument("--log", default=None, help="JSON-lines event log")
@@ -691,12 +717,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     buf = mmap.mmap(args.record_fd, RECORD_SIZE, prot=mmap.PROT_READ)
     log = _EventLog(args.log)
 
-    def make_link() -> Link:
+    def make_link(target: tuple[int, int]) -> Link:
+        system, component = target if target[0] else (args.target_system, args.target_component)
         return MavlinkLink(
-            autopilot,
-            app_port,
-            target_system=args.target_system,
-            target_component=args.target_component,
+            autopilot, app_port, target_system=system, target_component=component or 1
         )
 
     import pymavlink.dialects.v20.common  # noqa: F401  (imported now: no delay at takeover)
@@ -736,14 +760,19 @@ class Guardian:
         connect_url: str,
         *,
         autopilot_address: str | None = None,
-        target_system: int = 1,
+        target_system: int = 0,
         target_component: int = 1,
         config: GuardianConfig | None = None,
         log_path: str | Path | None = None,
         ready_timeout_s: float = 10.0,
     ) -> Guardian:
         """Start the guardian for the app's link ``connect_url`` (``udpin://...`` or
-        ``udpout://...``); returns once it watches. Raises :class:`GuardianError`."""
+        ``udpout://...``); returns once it watches. Raises :class:`GuardianError`.
+
+        ``target_system``: the autopilot's MAVLink system id as the app found it (MAVSDK
+        ``System.get_system_id()``; PX4 SITL instance N is N + 1); 0 makes the guardian
+        learn it from the autopilot's heartbeat once it hears one, addressing its
+        commands to all systems (which PX4 takes) until then."""
         parse_connect_url(connect_url)  # bad URLs fail here, in the app
         if autopilot_address is None:
             host, port = default_autopilot_address(connect_url)

@@ -47,6 +47,7 @@ async def fly(port: int, autopilot_port: int, log_path: str, freeze: bool) -> No
                               log_path=log_path)  # fmt: skip
     _say(f"guardian {guardian.proc.pid}")
     writer = guardian.writer
+    writer.set_target(ap._system._system.get_system_id(), 1)
     await ap.set_takeoff_altitude(ALTITUDE_M)
     await ap.arm()
     await ap.takeoff()

@@ -75,9 +75,12 @@ def test_record_round_trip_and_release() -> None:
     buf = _record()
     assert read_heartbeat(buf) is None  # nothing written yet
     w = HeartbeatWriter(buf, clock=lambda: 7.5)
+    w.set_target(6, 1)
     w.beat((1.0, 2.0, -5.0), (3.0, -1.0, 0.5), position_s=7.4, yaw_deg=45.0, down_setpoint_m=-5.5)
     hb = read_heartbeat(buf)
-    assert hb == Heartbeat(2, 7.5, 7.4, (1.0, 2.0, -5.0), (3.0, -1.0, 0.5), 45.0, -5.5, True)
+    assert hb == Heartbeat(
+        2, 7.5, 7.4, (1.0, 2.0, -5.0), (3.0, -1.0, 0.5), 45.0, -5.5, True, target=(6, 1)
+    )
     w.beat((1.0, 2.0, -5.0), (0.0, 0.0, 0.0), position_s=None, yaw_deg=0.0,
            down_setpoint_m=-5.0, commanding=False)  # fmt: skip
     hb = read_heartbeat(buf)
@@ -86,7 +89,7 @@ def test_record_round_trip_and_release() -> None:
     w.beat((1.0, 2.0, -5.0), (0.0, 0.0, 0.0), position_s=None, yaw_deg=0.0, down_setpoint_m=-5.0)
     hb = read_heartbeat(buf)
     assert hb is not None and hb.seq == 8 and not hb.commanding  # released stays released
-    assert w.released
+    assert w.released and hb.target == (6, 1)
 
 
 def test_a_half_written_record_is_never_read() -> None:
@@ -245,7 +248,8 @@ def _watch_in_thread(
 ) -> tuple[threading.Thread, dict[str, Any]]:
     out: dict[str, Any] = {"events": []}
 
-    def make_link() -> FakeLink:
+    def make_link(target: tuple[int, int]) -> FakeLink:
+        out["target"] = target
         t0_s = time.monotonic()
         link = FakeLink(time.monotonic, lambda link, t_s: _px4_like(link, t_s, t0_s))
         links.append(link)
@@ -301,6 +305,7 @@ def test_watch_takes_over_a_commanding_app_that_goes() -> None:
     os.close(pipe_w)
     th.join(10.0)
     assert out["events"] == ["app_gone", "take_over", "done"] and out["code"] == 3
+    assert out["target"] == (0, 0)  # the app never said: the link learns it
     (link,) = links
     assert link.closed
     assert link.holds[0][0] - t_gone < 0.05  # the first hold within 50 ms of the death
