@@ -40,6 +40,7 @@ app-caused deadline miss. The bench prints whether each was met; it asserts noth
 from __future__ import annotations
 
 import argparse
+import collections
 import contextlib
 import itertools
 import json
@@ -104,9 +105,50 @@ def _app_main(argv: Sequence[str]) -> int:
         except Exception as exc:  # reported to the bench, which counts the mission as failed
             out = {"exit_code": None, "error": f"{type(exc).__name__}: {exc}"}
         sys.stdout.flush()
+        out["py_threads"] = sorted(t.name for t in threading.enumerate())
+        out["zenoh_sessions_alive"] = _alive_sessions()
         reply.write(json.dumps(out) + "\n")
         reply.flush()
     return 0
+
+
+def _alive_sessions() -> int:
+    """``zenoh.Session`` objects still in memory (no collection is forced: one only a
+    reference cycle keeps is counted until Python's cyclic collector runs by itself)."""
+    import gc
+
+    import zenoh
+
+    sessions = [o for o in gc.get_objects() if isinstance(o, zenoh.Session)]
+    if os.environ.get("COAA_SOAK_REFERRERS") and sessions:
+        _print_referrers(sessions[0])
+    return len(sessions)
+
+
+def _print_referrers(obj: object, depth: int = 4) -> None:
+    """What holds ``obj``, ``depth`` levels up, on stderr (``COAA_SOAK_REFERRERS=1``)."""
+    import gc
+    import types
+
+    frontier = [(obj, "")]
+    seen = {id(obj)}
+    for level in range(depth):
+        nxt: list[tuple[object, str]] = []
+        for o, _ in frontier:
+            for r in gc.get_referrers(o):
+                if id(r) in seen or isinstance(r, types.FrameType) or r is frontier:
+                    continue
+                seen.add(id(r))
+                desc = type(r).__name__
+                if isinstance(r, dict):
+                    desc += f" keys={list(r)[:8]}"
+                elif isinstance(r, types.FunctionType | types.MethodType):
+                    desc += f" {getattr(r, '__qualname__', '')}"
+                elif isinstance(r, types.CellType):
+                    desc += " cell"
+                print(f"soak referrers L{level}: {desc} <- {type(o).__name__}", file=sys.stderr)
+                nxt.append((r, desc))
+        frontier = nxt[:12]
 
 
 # ------------------------------------------------------------------------- sampling
@@ -122,6 +164,34 @@ class ProcSample:
     """Missions answered by the app so far."""
     between: bool
     """Taken between missions (the app idle), not in flight."""
+
+
+def open_files(pid: int) -> collections.Counter[str]:
+    """What ``pid``'s open fds point at (``socket:[N]`` counted as ``socket``, as are pipes
+    and anonymous inodes; a deleted file under its old name), counted; empty if it is
+    gone."""
+    out: collections.Counter[str] = collections.Counter()
+    with contextlib.suppress(FileNotFoundError, ProcessLookupError):
+        for fd in os.listdir(f"/proc/{pid}/fd"):
+            with contextlib.suppress(OSError):
+                target = os.readlink(f"/proc/{pid}/fd/{fd}").removesuffix(" (deleted)")
+                out[target.split(":[", 1)[0] if ":[" in target else target] += 1
+    return out
+
+
+def thread_names(pid: int) -> collections.Counter[str]:
+    """``pid``'s threads by name (``/proc/<pid>/task/*/comm``), counted."""
+    out: collections.Counter[str] = collections.Counter()
+    with contextlib.suppress(FileNotFoundError, ProcessLookupError):
+        for tid in os.listdir(f"/proc/{pid}/task"):
+            with contextlib.suppress(OSError):
+                out[Path(f"/proc/{pid}/task/{tid}/comm").read_text().strip()] += 1
+    return out
+
+
+def counter_diff(a: Mapping[str, int], b: Mapping[str, int]) -> dict[str, int]:
+    """``b - a`` per key, the keys that changed only."""
+    return {k: b.get(k, 0) - a.get(k, 0) for k in sorted({*a, *b}) if b.get(k, 0) != a.get(k, 0)}
 
 
 def read_proc(pid: int) -> tuple[int, int, int] | None:
@@ -213,8 +283,10 @@ def resource_figures(samples: Sequence[ProcSample]) -> dict[str, Any]:
             "before_first_mission": getattr(before, name) if before else None,
             "after_first_mission": getattr(first, name) if first else None,
             "after_last_mission": getattr(last, name) if last else None,
-            "between_missions": sorted({getattr(s, name) for s in between}),
-            "max_in_flight": max((getattr(s, name) for s in samples if not s.between), default=None),
+            "between_missions": [getattr(s, name) for s in between],
+            "max_in_flight": max(
+                (getattr(s, name) for s in samples if not s.between), default=None
+            ),
         }
     return out
 
@@ -264,6 +336,17 @@ def _start_app(zconf: Path, log: Path) -> _App:
     return _App(proc, proc.stdin, proc.stdout)
 
 
+def _stop_group(proc: subprocess.Popen[str]) -> None:
+    """SIGTERM the app's process group if it still runs, then SIGKILL it; always reaps."""
+    for sig, wait_s in ((signal.SIGTERM, 5.0), (signal.SIGKILL, 5.0)):
+        if proc.poll() is not None:
+            break
+        with contextlib.suppress(ProcessLookupError):
+            os.killpg(proc.pid, sig)
+        with contextlib.suppress(subprocess.TimeoutExpired):
+            proc.wait(timeout=wait_s)
+
+
 def _read_reply(app: _App, timeout_s: float) -> dict[str, Any] | None:
     """The app's next reply line, or None on timeout or if it exited."""
     got: list[str] = []
@@ -302,6 +385,8 @@ def run_soak(
     app: _App | None = None
     sampler: Sampler | None = None
     window: tuple[float, float] = (t_start, t_start)
+    empty: collections.Counter[str] = collections.Counter()
+    first_detail = last_detail = (empty, empty)
     with fleet_bench._router() as (_router_session, endpoint):
         zconf = fleet_bench._client_config(workdir / "zenoh-client.json5", endpoint)
         try:
@@ -348,6 +433,10 @@ def run_soak(
                     fleet_bench._reap(sim, 5.0)
                 sampler.mission = k + 1
                 sampler.take(between=True)
+                detail = (open_files(app.proc.pid), thread_names(app.proc.pid))
+                if k == 0:
+                    first_detail = detail
+                last_detail = detail
                 cmd, facts = follow_commands(mdir / "log" / "flight.jsonl")
                 commands.append(cmd)
                 summary: dict[str, Any] = {}
@@ -365,6 +454,10 @@ def run_soak(
                         "flight_time_s": summary.get("flight_time_s"),
                         "setpoints_follow": len(cmd),
                         "setpoint_p99_ms": summary.get("setpoint_interval", {}).get("p99_ms"),
+                        "py_threads_after": None if reply is None else reply.get("py_threads"),
+                        "zenoh_sessions_alive_after": None
+                        if reply is None
+                        else reply.get("zenoh_sessions_alive"),
                         **facts,
                     }
                 )
@@ -381,8 +474,8 @@ def run_soak(
                     app.stdin.close()
                 with contextlib.suppress(subprocess.TimeoutExpired):
                     app.proc.wait(timeout=10.0)
-                fleet_bench._signal(app.proc, signal.SIGTERM)  # type: ignore[arg-type]
-                fleet_bench._reap(app.proc, 5.0)  # type: ignore[arg-type]
+                _stop_group(app.proc)
+                app.stdout.close()
             for c in canaries:
                 c.stop()
     return _figures(
@@ -401,6 +494,11 @@ def run_soak(
             "loadavg_start": load_start,
             "loadavg_end": Path("/proc/loadavg").read_text().split()[:3],
             "cpus": os.cpu_count(),
+            # What the app held after the last mission and not after the first.
+            "fds_added": counter_diff(first_detail[0], last_detail[0]),
+            "threads_added": counter_diff(first_detail[1], last_detail[1]),
+            "open_files_after_first_mission": dict(first_detail[0]),
+            "threads_after_first_mission": dict(first_detail[1]),
         },
     )
 
