@@ -17,8 +17,8 @@ it again and compares, or clears the vehicle's geofence when the mission has non
 What PX4 does with it (measured on PX4 SITL 02e73e3b6f, tests/data/px4_traces/README.md):
 every 0.2 s the navigator tests the estimated position against **every** shape (inside
 every inclusion, outside every exclusion); on a breach, with ``GF_ACTION`` 2, the commander
-switches to HOLD within one check (0.2-0.5 m past the edge at 2.6 m/s) and the vehicle
-brakes to a stop about 2 m further on.
+switches to HOLD 0.4-0.7 m past the edge at 2.65 m/s, the vehicle brakes to 3.0-3.3 m past
+it and flies back to where the breach was flagged.
 """
 
 from __future__ import annotations

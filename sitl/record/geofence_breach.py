@@ -3,15 +3,25 @@
 
 Uploads an inclusion polygon (a square of ``--half-side-m`` about the take-off point) through
 MAVSDK's geofence plugin, reads it back, takes off to 5 m and flies offboard velocity
-setpoints out of it, in four legs:
+setpoints of ``--speed-m-s`` out of it. ``--scenario geofence`` (PX4's defaults,
+``GF_ACTION`` 2, ``GF_PREDICT`` 0), four legs:
 
-1. ``GF_ACTION`` 2 (Hold), ``GF_PREDICT`` 0: north at ``--speed-m-s`` until PX4 leaves
-   OFFBOARD (or 15 s), then 8 s of recording;
+1. north until PX4 leaves OFFBOARD, the same setpoint streamed 10 s more (an app that is
+   alive but does not react), 1 s of recording;
 2. OFFBOARD again from outside the fence (accepted?), a position setpoint back at the
-   centre, then HOLD;
-3. ``GF_PREDICT`` 1 (Hold): north again, does the prediction trigger earlier?
-4. back to the centre, ``GF_PREDICT`` 0, ``GF_ACTION`` 5 (Land): east until PX4 leaves
-   OFFBOARD, then to disarm.
+   centre;
+3. east until PX4 leaves OFFBOARD, then no more setpoint calls (an app that died), 12 s of
+   recording; OFFBOARD again and back to the centre;
+4. ``GF_ACTION`` 5 (Land): south until PX4 leaves OFFBOARD, the stream kept 30 s, to
+   disarm; then the geofence is cleared and downloaded again.
+
+``--scenario predict``: ``GF_PREDICT`` 1, north until PX4 leaves OFFBOARD, the stream kept
+10 s, then HOLD and LAND by the script. ``--scenario recommended``: the app's recommended
+failsafe parameters (``COM_OBL_RC_ACT`` 5 ...), north until PX4 leaves OFFBOARD, then no
+more setpoint calls, 15 s of recording, LAND by the script.
+
+"Leaves OFFBOARD" is seen in the ground-station link's 1 Hz HEARTBEAT, so the ``step``
+records' positions lag the mode change by up to a second; the ULog samples do not.
 
 Writes the same JSON-lines trace as ``record_flight_modes.py`` (its ``Flight``,
 ``GcsListener`` and ``read_ulogs`` are reused), plus ``{"k": "gf", "t", "custom", "dist",
@@ -133,8 +143,8 @@ class FenceFlight(Flight):
             return False
         return True
 
-    async def geofence(self) -> None:
-        speed = self.args.speed_m_s
+    async def upload_square(self) -> tuple[GeofenceAsync, Any]:
+        """The inclusion square about home, uploaded and downloaded; the plugin, home."""
         half = self.args.half_side_m
         for name in ("GF_ACTION", "GF_PREDICT", "GF_SOURCE", "GF_MAX_HOR_DIST", "GF_MAX_VER_DIST"):
             await self.param_value(name)
@@ -163,6 +173,53 @@ class FenceFlight(Flight):
             ],
             circles=len(back.circles),
         )
+        return fence, home
+
+    async def predict(self) -> None:
+        """GF_PREDICT 1 (GF_ACTION 2): north at ``--speed-m-s``, the stream kept 10 s after
+        PX4 leaves OFFBOARD; then HOLD by the script and LAND."""
+        fence, _ = await self.upload_square()
+        await self.set_param_int("GF_PREDICT", 1)
+        await self.action.set_takeoff_altitude(5.0)
+        await self.arm()
+        await self.takeoff_and_settle(5.0)
+        await self.start_offboard()
+        await self.fly_until_not_offboard(self.args.speed_m_s, 0.0, 20.0, keep_streaming_s=10.0)
+        await self.record_for(1.0)
+        await self.action.hold()
+        self.step("set_hold")
+        await self.record_for(3.0)
+        await self.action.land()
+        self.step("land")
+        await self.wait_disarmed(60.0)
+        await fence.clear_geofence()
+        self.step("clear_geofence")
+        await self.set_param_int("GF_PREDICT", 0)
+
+    async def recommended(self) -> None:
+        """The app's recommended failsafe set (COM_OBL_RC_ACT 5, NAV_RCL_ACT 1, NAV_DLL_ACT
+        3, GF_ACTION 2): north until PX4 leaves OFFBOARD, then no more setpoint calls (an
+        app that died), 15 s of recording; then LAND by the script."""
+        fence, _ = await self.upload_square()
+        for name, value in (("COM_OBL_RC_ACT", 5), ("NAV_RCL_ACT", 1), ("NAV_DLL_ACT", 3)):
+            await self.set_param_int(name, value)
+        await self.action.set_takeoff_altitude(5.0)
+        await self.arm()
+        await self.takeoff_and_settle(5.0)
+        await self.start_offboard()
+        await self.fly_until_not_offboard(self.args.speed_m_s, 0.0, 20.0)
+        await self.record_for(15.0)
+        pos, _ = await self.pv()
+        self.step("after_stop_streaming", at=[round(c, 3) for c in pos])
+        await self.action.land()
+        self.step("land")
+        await self.wait_disarmed(60.0)
+        await fence.clear_geofence()
+        self.step("clear_geofence")
+
+    async def geofence(self) -> None:
+        speed = self.args.speed_m_s
+        fence, _ = await self.upload_square()
         await self.action.set_takeoff_altitude(5.0)
         await self.arm()
         await self.takeoff_and_settle(5.0)
@@ -239,15 +296,21 @@ async def main() -> int:
     ap.add_argument("--rate-hz", type=float, default=20.0)
     ap.add_argument("--speed-m-s", type=float, default=3.0, help="offboard speed out of the fence")
     ap.add_argument("--half-side-m", type=float, default=15.0, help="half the square's side")
+    ap.add_argument(
+        "--scenario",
+        choices=["geofence", "predict", "recommended"],
+        default="geofence",
+        help="geofence: the four legs; predict: one flight out with GF_PREDICT 1; "
+        "recommended: one with the app's failsafe set and no setpoint after the breach",
+    )
     args = ap.parse_args()
-    args.scenario = "geofence"
 
     started = time.time()
     flight = FenceFlight(args)
     flight.gcs.start()
     await flight.connect()
     try:
-        await flight.geofence()
+        await getattr(flight, args.scenario)()
     finally:
         await flight.close()
         flight.gcs.stop()
@@ -260,7 +323,7 @@ async def main() -> int:
     )
     header = {
         "header": {
-            "scenario": "geofence",
+            "scenario": args.scenario,
             "px4_commit": PX4_COMMIT,
             "recorded_utc": dt.datetime.now(dt.UTC).strftime("%Y-%m-%dT%H:%M:%SZ"),
             "connect": args.connect,

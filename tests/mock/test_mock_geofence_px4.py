@@ -33,6 +33,7 @@ from _px4_traces import (
 )
 from pymavlink.dialects.v20 import common as mavlink
 
+from coaa_offboard.mock.config import MockConfig
 from coaa_offboard.mock.geo import ned_to_geodetic
 from coaa_offboard.mock.geofence import BREACH_TEXT
 from coaa_offboard.mock.mission_protocol import FENCE
@@ -326,3 +327,37 @@ def test_gf_action_land_holds_com_fail_act_t_then_lands_and_returns_to_offboard(
         ]
     )
     assert m_nav == p_nav == NAV_OFFBOARD
+
+
+def test_with_the_recommended_failsafes_the_geofence_hold_outlasts_the_app() -> None:
+    """PX4 with the app's failsafe set (COM_OBL_RC_ACT 5 Hold, geofence_recommended.jsonl):
+    HOLD at the breach, the stream gone 1.19 s later (as if the app died), and PX4 stays in
+    HOLD with no new failsafe, back at the breach point (0.3-0.5 m past the edge) 15 s on."""
+    records = load("geofence_recommended")
+    (t_leg,) = [s["t"] for s in steps(records, "velocity")]
+    p = breach(records, t_leg, 0, 1.0, 14.5)
+
+    config = MockConfig(
+        ready_after_s=2.0,
+        onboard=None,
+        gcs=None,
+        params={"COM_OBL_RC_ACT": 5, "NAV_RCL_ACT": 1, "NAV_DLL_ACT": 3},
+    )
+    flight = MockFlight(config)
+    upload_square(flight, HALF_SIDE_M)
+    flight.arm_and_takeoff(5.0)
+    flight.start_offboard()
+    t_mock = _fly_out(flight, 3.0, 0.0)
+    flight.run(0.15)  # PX4's loss came 1.19 s after the HOLD: MAVSDK stopped ~0.15 s after it
+    flight.stream(None)
+    flight.run(15.0)
+    m = breach(flight.records, t_mock, 0, 1.0, 14.5)
+
+    for b, recs in ((p, records), (m, flight.records)):
+        rows = samples(recs, b.t_hold, b.t_hold + 14.5)
+        assert {r["nav"] for r in rows} == {NAV_HOLD}
+        said = [t["text"] for t in texts(recs) if b.t_hold - 0.5 <= t["t"] <= b.t_hold + 14.5]
+        assert said.count("Failsafe activated") == 1
+        assert b.farthest_m - b.end_m > 2.0  # flew back towards the breach point
+    assert m.end_m == pytest.approx(p.end_m, abs=0.6)
+    assert m.farthest_m == pytest.approx(p.farthest_m, abs=0.8)
