@@ -340,9 +340,9 @@ class Planner:
         cells beyond the fence or within ``fence.margin_m`` of it are obstacles for the vector
         field, the braking envelope, the leg checks and A* (a wall along the margin, never
         written into the learned map, which is saved as the next flight's prior), and cells
-        beyond the fence are closed to A* whatever else. The margin gives way round a waypoint the mission puts
-        within it (a disc of its acceptance radius plus the braking margin and a cell), so
-        the vehicle can still reach it; the fence itself does not.
+        beyond the fence are closed to A* whatever else. The margin gives way round a
+        waypoint the mission puts within it (a disc of its acceptance radius plus the braking
+        margin and a cell), so the vehicle can still reach it; the fence itself does not.
         """
         self._fence_sd_m = float("inf")
         self._fence_hold = self._fence_breach_seen = False
