@@ -747,8 +747,9 @@ class Guardian:
     :attr:`writer` every tick, :meth:`stop` after the flight."""
 
     def __init__(self, proc: subprocess.Popen[bytes], writer: HeartbeatWriter, pipe_w: int,
-                 buf: mmap.mmap, record_fd: int) -> None:  # fmt: skip
+                 buf: mmap.mmap, record_fd: int, config: GuardianConfig) -> None:  # fmt: skip
         self.proc = proc
+        self.config = config
         self.writer = writer
         self._pipe_w: int | None = pipe_w
         self._buf = buf
@@ -807,7 +808,7 @@ class Guardian:
             os.close(pipe_w)
             raise GuardianError(f"guardian: cannot start: {exc}") from exc
         os.close(pipe_r)
-        guardian = cls(proc, HeartbeatWriter(buf), pipe_w, buf, record_fd)
+        guardian = cls(proc, HeartbeatWriter(buf), pipe_w, buf, record_fd, cfg)
         assert proc.stdout is not None
         ready, _, _ = select.select([proc.stdout], [], [], ready_timeout_s)
         line = proc.stdout.readline() if ready else b""
@@ -818,10 +819,14 @@ class Guardian:
             )
         return guardian
 
-    def stop(self, timeout_s: float = 2.0) -> int | None:
+    def stop(self, timeout_s: float | None = None) -> int | None:
         """Ask the guardian to stand down (after the flight, the vehicle handed over or on
-        the ground) and wait for it; returns its exit code (0 stood down, 3/4 it had
-        taken over), None if it had to be killed."""
+        the ground) and wait for it, at most ``timeout_s`` (default: a whole takeover,
+        ``hold_max_s + confirm_s + 1`` s: one under way is not cut short); returns its exit
+        code (0 stood down, 3 it took over and HOLD was confirmed, 4 not confirmed), None
+        if it had to be killed."""
+        if timeout_s is None:
+            timeout_s = self.config.hold_max_s + self.config.confirm_s + 1.0
         if self._pipe_w is not None:
             with contextlib.suppress(OSError):
                 os.write(self._pipe_w, b"q")

@@ -472,3 +472,13 @@ def test_app_frozen_at_5_m_s_the_guardian_stops_it(tmp_path: Path) -> None:
     assert r["final_distance_m"] <= r["distance_m"]
     assert r["mode_done"] is Px4Mode.HOLD and r["mode"] is Px4Mode.HOLD
     assert r["rest_speed_m_s"] < 0.3
+
+
+def test_the_guardian_process_imports_no_mavsdk_numba_or_zenoh() -> None:
+    code = (
+        "import sys, coaa_offboard.app.guardian as g, pymavlink.dialects.v20.common\n"
+        "print(sorted({m.split('.')[0] for m in sys.modules} & "
+        "{'mavsdk', 'numba', 'zenoh', 'numpy', 'scipy'}))"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert out.stdout.strip() == "[]"

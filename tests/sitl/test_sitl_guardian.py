@@ -13,6 +13,7 @@ from __future__ import annotations
 import json
 import os
 import signal
+import socket
 import subprocess
 import time
 from pathlib import Path
@@ -22,6 +23,7 @@ import numpy as np
 import pytest
 from test_sitl_flights import (
     FLIGHT_TIMEOUT_S,
+    GCS_PORT,
     PX4_DIR,
     _children,
     _open_when_fast,
@@ -47,9 +49,38 @@ def _guarded_env(log: Path) -> dict[str, str]:
     return env
 
 
+def _boot_on_gcs_link(listen_s: float = 0.3) -> float | None:
+    """PX4's boot time on this machine's monotonic clock [s]: min(arrival - time_boot_ms)
+    over what PX4's GCS link sends to ``COAA_PX4_GCS_PORT`` for ``listen_s`` (None: no
+    port given, or nothing heard)."""
+    from pymavlink.dialects.v20 import common as mavlink
+
+    if not GCS_PORT:
+        return None
+    mav = mavlink.MAVLink(None)
+    mav.robust_parsing = True
+    best: float | None = None
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as sock:
+        sock.bind(("127.0.0.1", int(GCS_PORT)))
+        sock.settimeout(0.05)
+        end = time.monotonic() + listen_s
+        while time.monotonic() < end:
+            try:
+                data = sock.recv(65536)
+            except TimeoutError:
+                continue
+            now = time.monotonic()
+            for msg in mav.parse_buffer(data) or ():
+                t_ms = getattr(msg, "time_boot_ms", None)
+                if t_ms is not None:
+                    boot = now - t_ms / 1000.0
+                    best = boot if best is None else min(best, boot)
+    return best
+
+
 def _fly_and_fault(tmp_path: Path, sig: signal.Signals, speed_m_s: float) -> dict[str, Any]:
     """Fly the estate guarded; at ``speed_m_s`` in FOLLOW send ``sig`` to coaa-fly (SIGKILL,
-    or SIGSTOP: frozen, then killed once the guardian is done); returns the figures."""
+    or SIGSTOP: frozen; the guardian continues it when it is done); returns the figures."""
     from coaa_offboard.sitl.ulog_truth import load_track
 
     log = tmp_path / "guardian.jsonl"
@@ -66,13 +97,9 @@ def _fly_and_fault(tmp_path: Path, sig: signal.Signals, speed_m_s: float) -> dic
             if b"coaa_offboard.app.cli" in Path(f"/proc/{c}/cmdline").read_bytes()
         ]  # fmt: skip
         assert len(apps) == 1, apps
+        boot_gcs_s = _boot_on_gcs_link()
         t_fault = time.monotonic()
         os.kill(apps[0], sig)
-        if sig is not signal.SIGKILL:
-            deadline = time.monotonic() + 30.0
-            while time.monotonic() < deadline and '"done"' not in log.read_text():
-                time.sleep(0.2)
-            os.kill(apps[0], signal.SIGKILL)
         proc.wait(FLIGHT_TIMEOUT_S - 360)
     finally:
         if proc.poll() is None:
@@ -83,9 +110,13 @@ def _fly_and_fault(tmp_path: Path, sig: signal.Signals, speed_m_s: float) -> dic
     events = [json.loads(x) for x in log.read_text().splitlines()]
     done = events[-1]
     assert done["event"] == "done", events
-    assert done["autopilot_boot_s"] is not None, "the guardian heard no LOCAL_POSITION_NED"
     track = load_track(sorted((tmp_path / "px4-ulog").glob("*.ulg")))
-    t0 = t_fault - done["autopilot_boot_s"]  # PX4 time of the fault
+    if done["autopilot_boot_s"] is not None:
+        boot_s = done["autopilot_boot_s"]
+    else:  # blind: PX4's boot time as the GCS link showed it at the fault
+        assert boot_gcs_s is not None, "no PX4 clock (set COAA_PX4_GCS_PORT)"
+        boot_s = boot_gcs_s
+    t0 = t_fault - boot_s  # PX4 time of the fault
     win = track.window(t0, t0 + 30.0)
     p0 = win.ned_m[0]
     d = np.hypot(*(win.ned_m[:, :2] - p0[:2]).T)
@@ -93,8 +124,11 @@ def _fly_and_fault(tmp_path: Path, sig: signal.Signals, speed_m_s: float) -> dic
     nav = win.nav_state
     changes = [(float(win.status_t_s[k]), int(nav[k])) for k in range(1, nav.size)
                if nav[k] != nav[k - 1]]  # fmt: skip
+    end_s = done["hold_confirmed_s"] or done["gave_up_s"] or done["set_mode_s"]
+    k_end = int(np.searchsorted(win.t_s, end_s - boot_s)) if end_s is not None else d.size
     out = {
         "speed_m_s": float(np.hypot(*win.vel_ned_m_s[0, :2])),
+        "stop_m": float(d[: max(k_end, 1)].max()),  # until the guardian's HOLD
         "distance_m": float(d[k_max]),
         "farthest_after_s": float(win.t_s[k_max] - t0),
         "back_m": float(d[k_max] - d[-1]),
@@ -108,6 +142,13 @@ def _fly_and_fault(tmp_path: Path, sig: signal.Signals, speed_m_s: float) -> dic
         if done["hold_confirmed_s"] is None
         else done["hold_confirmed_s"] - t_fault,
     }
+    summary = tmp_path / "summary.json"
+    out["boot_check_s"] = (
+        None
+        if boot_gcs_s is None or done["autopilot_boot_s"] is None
+        else boot_gcs_s - done["autopilot_boot_s"]
+    )  # the two clock mappings agree?
+    out["app_exit"] = json.loads(summary.read_text())["exit_reason"] if summary.exists() else None
     print(f"\n{sig.name} at {out['speed_m_s']:.2f} m/s: {json.dumps(out, default=str)}")
     return out
 
@@ -125,7 +166,30 @@ def test_app_killed_at_5_m_s_guardian_stops_within_4_m(tmp_path: Path) -> None:
     assert r["first_hold_after_s"] <= 0.05
     assert done["listening_on_app_port"] and done["telemetry"]
     assert done["hold_confirmed_s"] is not None
-    assert r["speed_m_s"] >= 4.3
-    assert r["distance_m"] <= 4.0
-    assert r["climb_m"] <= 1.0 and r["drop_m"] <= 1.0
+    assert r["speed_m_s"] >= 4.0  # the watcher's 4.5 m/s is the estimate's
+    assert r["stop_m"] <= 4.0
+    # Then PX4's HOLD on SIH's drifting estimate (0.1-0.35 m/s, up to 1.4 m in height,
+    # seen in these runs) until the data-link-loss landing.
+    assert r["distance_m"] <= 5.0
+    assert r["climb_m"] <= 1.5 and r["drop_m"] <= 1.0
+    assert any(n == NAV_HOLD for _t, n in r["nav_changes"])
+
+
+@pytest.mark.timeout(FLIGHT_TIMEOUT_S)
+def test_app_frozen_at_5_m_s_guardian_stops_it(tmp_path: Path) -> None:
+    """SIGSTOP at 4.5 m/s or more (the whole app frozen, its port held): 0.3 s later the
+    guardian holds blind (no telemetry) for hold_max_s, sends HOLD, and continues the app,
+    which finds the vehicle in HOLD and ends its flight."""
+    from coaa_offboard.sitl.ulog_truth import NAV_HOLD
+
+    r = _fly_and_fault(tmp_path, signal.SIGSTOP, 4.5)
+    kinds = [e["event"] for e in r["events"]]
+    assert kinds == ["ready", "take_over", "done"], kinds
+    take, done = r["events"][1], r["events"][-1]
+    assert take["reason"] == "heartbeat_stale" and take["paused"]
+    assert 0.3 <= take["age_s"] < 0.4
+    assert not done["listening_on_app_port"]
+    assert r["speed_m_s"] >= 4.0
+    assert r["stop_m"] <= 4.5
+    assert r["distance_m"] <= 5.5
     assert any(n == NAV_HOLD for _t, n in r["nav_changes"])
