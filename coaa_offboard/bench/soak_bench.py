@@ -336,6 +336,14 @@ def _start_app(zconf: Path, log: Path) -> _App:
     return _App(proc, proc.stdin, proc.stdout)
 
 
+def _set_shm(path: Path, enabled: bool) -> None:
+    """Set ``transport/shared_memory/enabled`` in the bench's client config file."""
+    head, _, body = path.read_text().partition("\n")
+    conf = json.loads(body)
+    conf.setdefault("transport", {})["shared_memory"] = {"enabled": enabled}
+    path.write_text(f"{head}\n{json.dumps(conf)}")
+
+
 def _stop_group(proc: subprocess.Popen[str]) -> None:
     """SIGTERM the app's process group if it still runs, then SIGKILL it; always reaps."""
     for sig, wait_s in ((signal.SIGTERM, 5.0), (signal.SIGKILL, 5.0)):
@@ -367,8 +375,12 @@ def run_soak(
     sample_s: float = 2.0,
     mission_timeout_s: float = 300.0,
     keep_logs: bool = False,
+    zenoh_shm: bool | None = None,
 ) -> dict[str, Any]:
-    """Fly missions for ``minutes`` in one app process; the figures (see the module)."""
+    """Fly missions for ``minutes`` in one app process; the figures (see the module).
+
+    ``zenoh_shm``: set ``transport/shared_memory/enabled`` in the app's client config
+    (None: Zenoh's default)."""
     from coaa_offboard.loopback import free_udp_port
 
     t_start = time.monotonic()
@@ -389,6 +401,8 @@ def run_soak(
     first_detail = last_detail = (empty, empty)
     with fleet_bench._router() as (_router_session, endpoint):
         zconf = fleet_bench._client_config(workdir / "zenoh-client.json5", endpoint)
+        if zenoh_shm is not None:
+            _set_shm(zconf, zenoh_shm)
         try:
             try:
                 canaries = fleet_bench.start_canaries(workdir, max_s, range(os.cpu_count() or 1))
@@ -490,6 +504,7 @@ def run_soak(
         extra={
             "warm_cache": warm,
             "sample_s": sample_s,
+            "zenoh_shm": zenoh_shm,
             "app_exit_code": None if app is None else app.proc.returncode,
             "loadavg_start": load_start,
             "loadavg_end": Path("/proc/loadavg").read_text().split()[:3],
@@ -599,6 +614,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--keep-logs", action="store_true", help="keep every flight's log (default: deleted)"
     )
+    parser.add_argument(
+        "--zenoh-shm",
+        choices=("default", "on", "off"),
+        default="default",
+        help="Zenoh shared memory in the app's and sim's client config (default: Zenoh's)",
+    )
     parser.add_argument("--json", action="store_true", help="print one JSON object")
 
 
@@ -642,6 +663,7 @@ def run(args: argparse.Namespace) -> int:
             sample_s=args.sample_s,
             mission_timeout_s=args.mission_timeout_s,
             keep_logs=args.keep_logs,
+            zenoh_shm={"default": None, "on": True, "off": False}[args.zenoh_shm],
         )
     except (_Terminated, KeyboardInterrupt):
         print("coaa-bench soak: stopped", file=sys.stderr)
