@@ -26,6 +26,9 @@ geofence:
   - {north_m: 37.0, east_m: -3.0}
   - {north_m: 37.0, east_m: 57.0}
   - {north_m: -3.0, east_m: 57.0}
+# The geofence is the hall's outer wall and the route past the aisle end runs 1.6 m from
+# it: the default 2 m margin would close that way (measured: 64.6 s instead of 41.6 s).
+fence_margin_m: 1.0
 end_action: land
 sim:
   world: {type: factory_floor}
