@@ -374,15 +374,15 @@ class Px4Commander:
     def _geofence_step(self, now: float) -> None:
         """The navigator's check every 0.2 s and the commander's action on a breach."""
         gf = self.geofence
-        action = self._gf_action()
-        if action is not GfAction.NONE and gf.due(now):
+        action = self._gf_action() if gf.due(now) else None  # the parameter: per check only
+        if action is GfAction.NONE:
+            gf.skip(now)  # PX4's navigator does not check then
+        elif action is not None:
             est = self._estimated_state().position_ned_m
-            position = ned_to_geodetic(
-                self.config.home, float(est[0]), float(est[1]), float(est[2])
-            )
+            n, e, d = float(est[0]), float(est[1]), float(est[2])
             breach = check_position(
                 self._fence(),
-                position,
+                ned_to_geodetic(self.config.home, n, e, d),
                 self.home,
                 self.params["GF_MAX_HOR_DIST"],
                 self.params["GF_MAX_VER_DIST"],
@@ -390,8 +390,8 @@ class Px4Commander:
             if gf.check(now, breach) and self.armed:
                 for text in breach.texts():
                     self.statustext(SEVERITY_CRITICAL, text)
-                self._geofence_action(action, now, (float(est[0]), float(est[1]), float(est[2])))
-        delayed = gf.pop_delayed(now)
+                self._geofence_action(action, now, (n, e, d))
+        delayed = None if gf.delayed is None else gf.pop_delayed(now)
         if delayed is not None and self.armed:
             self.statustext(SEVERITY_CRITICAL, "Failsafe activated")
             self._enter_mode(Px4Mode.RTL if delayed is GfAction.RETURN else Px4Mode.LAND)

@@ -204,6 +204,10 @@ class GeofenceMonitor:
     def due(self, now_s: float) -> bool:
         return now_s - self._last_check_s >= CHECK_INTERVAL_S - 1e-9
 
+    def skip(self, now_s: float) -> None:
+        """A check time passed without a check (``GF_ACTION`` 0); the flag stays."""
+        self._last_check_s = now_s
+
     def check(self, now_s: float, breach: Breach) -> bool:
         """Record a check's result; True when the flag rose (a new breach)."""
         self._last_check_s = now_s
