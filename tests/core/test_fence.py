@@ -129,3 +129,12 @@ def test_layer_thickness_keeps_a_wall_along_the_margin() -> None:
     exact = _exact(fence, spec)
     assert np.array_equal(layer, (exact < 2.0) & (exact >= -1.5))
     assert np.array_equal(outside, exact < 0.0)
+
+
+def test_a_fence_pickles_for_a_process_pool() -> None:
+    import pickle
+
+    fence = fence_from_shapes([SQUARE], exclusion_circles=[((5.0, 5.0), 1.0)], margin_m=1.5)
+    again = pickle.loads(pickle.dumps(fence))
+    assert again == fence and hash(again) == hash(fence)
+    assert again.signed_distance_m(5.0, 3.0) == pytest.approx(1.0)
