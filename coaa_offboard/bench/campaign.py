@@ -23,9 +23,12 @@ flight is given ``10 * oracle + 60`` s of simulated time, as ``navigate`` does.
 Every failed world is written out as a case file (the world's ``build_world`` mapping and
 the scenario), replayed by ``coaa-bench campaign --replay CASE.json``.
 
-Fences: the scenario has a ``fence`` slot; :func:`sample_fence` is the one place where a
-fence is drawn and :func:`fence_for_planner` the one place where it is handed to the
-simulator. Neither is active until the planner and the simulator take a fence.
+Fences: every world gets a random fence (:func:`sample_fence`, the one place one is drawn):
+an inclusion polygon that cuts off part of the world, and exclusion circles and rectangles
+inside it, with the default 2 m margin; start and goal are drawn, and reachability and the
+oracle computed, inside the fence minus its margin (grown by the inflation for the
+planner's map). :func:`fence_for_planner` hands it to ``run_mission``, whose planner
+enforces it and whose truth check counts ``fence_breaches`` (ticks outside the fence).
 """
 
 from __future__ import annotations
@@ -45,6 +48,7 @@ from scipy import ndimage
 
 from coaa_offboard.bench.navigate_bench import oracle_time_from_length_s
 from coaa_offboard.core.astar import PathStatus, astar
+from coaa_offboard.core.fence import DEFAULT_MARGIN_M, Fence, fence_from_shapes
 from coaa_offboard.core.gridspec import GridSpec
 from coaa_offboard.core.params import PlannerParams
 from coaa_offboard.core.planner import Waypoint, inflation_for
@@ -75,7 +79,13 @@ LINK_DELAY_TICKS = 1
 """Latency of state and of command, each way, in control periods (``SimConfig``)."""
 
 MAX_DRAWS = 50
-"""Start/goal draws per world before it is given up as having no reachable pair."""
+"""Unreachable start/goal draws per fence before the fence is drawn again."""
+
+FENCE_REDRAWS = 5
+"""Fences drawn per world before it is given up as having no reachable pair."""
+
+MIN_DISTANCE_FLOOR_M = 8.0
+"""Start and goal are never nearer than this, whatever the world's size [m]."""
 
 
 @dataclass(frozen=True)
@@ -130,8 +140,8 @@ KINDS: tuple[WorldKind, ...] = (
                                     "cell_m": 1.5}, seeded=False),
     WorldKind("random-64-20@2m", {"type": "movingai", "map": "random-64-64-20.map",
                                   "cell_m": 2.0}, seeded=False),
-    WorldKind("warehouse@0.5m", {"type": "movingai", "map": "warehouse-10-20-10-2-1.map",
-                                 "cell_m": 0.5}, seeded=False),
+    WorldKind("warehouse@1.5m", {"type": "movingai", "map": "warehouse-10-20-10-2-1.map",
+                                 "cell_m": 1.5}, seeded=False),
     WorldKind("warehouse@1m", {"type": "movingai", "map": "warehouse-10-20-10-2-1.map",
                                "cell_m": 1.0}, seeded=False),
     WorldKind("berlin@0.25m", {"type": "movingai", "map": "Berlin_1_256.map", "cell_m": 0.25},
@@ -260,7 +270,7 @@ class CampaignOptions:
     max_time_s
         If set, overrides ``10 * oracle + 60`` as every flight's time limit [s].
     fences
-        Draw a fence per world (needs the planner's fence support, :func:`fences_available`).
+        Draw a random fence per world (:func:`sample_fence`).
     """
 
     kinds: tuple[str, ...] = KIND_NAMES
@@ -310,29 +320,103 @@ def planner_inflation_m(
     return inflation_for(v.radius_m, cfg.map_resolution_m)
 
 
-def fences_available() -> bool:
-    """Whether the planner and the simulator take a fence. Not yet: fences are left out."""
-    return False
+FENCE_MARGIN_M = DEFAULT_MARGIN_M
+"""Margin of every campaign fence: the planner keeps the vehicle's centre this far inside [m]."""
 
 
-def sample_fence(
-    world: World, start: tuple[float, float], goal: tuple[float, float], rng: np.random.Generator
-) -> dict[str, Any] | None:
-    """The one place a campaign fence is drawn; None while :func:`fences_available` is False."""
-    if not fences_available():
+def sample_fence(world: World, rng: np.random.Generator) -> dict[str, Any]:
+    """The one place a campaign fence is drawn (JSON, read by :func:`fence_from_json`).
+
+    An inclusion polygon of 6-9 vertices, star-shaped about the world's centre (so simple):
+    vertex ``k`` at a sorted random bearing, at U(0.65, 1) of the way to the world's edge;
+    then 0-2 exclusion circles of radius U(1, 3) m and, one world in two, an exclusion
+    rectangle of sides U(1.5, 5) m turned by a random angle, all centred inside the inclusion.
+    """
+    spec = world.spec
+    res = spec.resolution_m
+    n0, e0 = spec.origin_n_m + WALL_M, spec.origin_e_m + WALL_M
+    n1 = spec.origin_n_m + spec.n_rows * res - WALL_M
+    e1 = spec.origin_e_m + spec.n_cols * res - WALL_M
+    cn, ce = 0.5 * (n0 + n1), 0.5 * (e0 + e1)
+    k = int(rng.integers(6, 10))
+    bearings = np.sort(rng.uniform(0.0, 2.0 * math.pi, size=k))
+    vertices = []
+    for b in bearings:
+        dn, de = math.cos(b), math.sin(b)
+        # Distance from the centre to the box edge along this bearing.
+        to_edge = min(
+            (n1 - cn) / abs(dn) if abs(dn) > 1e-9 else math.inf,
+            (e1 - ce) / abs(de) if abs(de) > 1e-9 else math.inf,
+        )
+        r = to_edge * float(rng.uniform(0.65, 1.0))
+        vertices.append([round(cn + r * dn, 3), round(ce + r * de, 3)])
+    inclusion = fence_from_shapes(inclusion_polygons=[[(v[0], v[1]) for v in vertices]])
+
+    def inside_point() -> tuple[float, float]:
+        for _ in range(100):
+            p = (float(rng.uniform(n0, n1)), float(rng.uniform(e0, e1)))
+            if inclusion.contains(*p):
+                return p
+        return (cn, ce)
+
+    circles = []
+    for _ in range(int(rng.integers(0, 3))):
+        c = inside_point()
+        circles.append([[round(c[0], 3), round(c[1], 3)], round(float(rng.uniform(1.0, 3.0)), 3)])
+    polygons = []
+    if rng.random() < 0.5:
+        cn_, ce_ = inside_point()
+        a, b = rng.uniform(0.75, 2.5, size=2)
+        th = float(rng.uniform(0.0, math.pi))
+        ct, st = math.cos(th), math.sin(th)
+        corners = [(a, b), (-a, b), (-a, -b), (a, -b)]
+        polygons.append(
+            [[round(cn_ + x * ct - y * st, 3), round(ce_ + x * st + y * ct, 3)] for x, y in corners]
+        )
+    return {
+        "margin_m": FENCE_MARGIN_M,
+        "inclusion_polygons": [vertices],
+        "exclusion_polygons": polygons,
+        "inclusion_circles": [],
+        "exclusion_circles": circles,
+    }
+
+
+def fence_from_json(fence: Mapping[str, Any] | None) -> Fence | None:
+    """The :class:`Fence` of a scenario's ``fence`` (None for none); ConfigError if bad."""
+    if fence is None:
         return None
-    raise NotImplementedError  # pragma: no cover - replaced when the fence API lands
+    try:
+        return fence_from_shapes(
+            inclusion_polygons=[[(float(n), float(e)) for n, e in p]
+                                for p in fence.get("inclusion_polygons", [])],
+            exclusion_polygons=[[(float(n), float(e)) for n, e in p]
+                                for p in fence.get("exclusion_polygons", [])],
+            inclusion_circles=[((float(c[0]), float(c[1])), float(r))
+                               for c, r in fence.get("inclusion_circles", [])],
+            exclusion_circles=[((float(c[0]), float(c[1])), float(r))
+                               for c, r in fence.get("exclusion_circles", [])],
+            margin_m=float(fence.get("margin_m", FENCE_MARGIN_M)),
+        )  # fmt: skip
+    except (TypeError, ValueError) as exc:
+        raise ConfigError(f"scenario.fence: not a fence: {exc}") from exc
 
 
-def fence_mask(world: World, fence: Mapping[str, Any] | None) -> NDArray[np.bool_]:
-    """Cells a fence leaves to fly in (all of them without a fence)."""
-    return np.ones(world.spec.shape, dtype=np.bool_)
+def fence_mask(world: World, fence: Fence | None, keep_m: float) -> NDArray[np.bool_]:
+    """Cells whose centre is at least ``margin + keep_m`` inside the fence (all without one):
+    what the planner leaves open when it treats the fence minus its margin as a wall and
+    grows walls by ``keep_m``."""
+    if fence is None:
+        return np.ones(world.spec.shape, dtype=np.bool_)
+    need = fence.margin_m + keep_m + world.spec.resolution_m * math.sqrt(0.5)
+    mask: NDArray[np.bool_] = fence.signed_distance_grid(world.spec, need + 1.0) >= need
+    return mask
 
 
 def fence_for_planner(fence: Mapping[str, Any] | None) -> dict[str, Any]:
-    """The one place a scenario's fence is handed to :func:`run_mission` (keyword arguments);
-    empty while there is no fence support."""
-    return {}
+    """The one place a scenario's fence is handed to :func:`run_mission` (its keywords)."""
+    f = fence_from_json(fence)
+    return {} if f is None else {"fence": f}
 
 
 def _cell_centre(spec: GridSpec, i: int, j: int) -> tuple[float, float]:
@@ -346,26 +430,28 @@ def draw_start_goal(
     min_distance_m: float,
     max_distance_m: float = math.inf,
     vehicle: VehicleParams | None = None,
+    fence: Fence | None = None,
 ) -> _Draw | None:
     """Draw start and goal until a pair is reachable on the planner's inflated map.
 
     Both are drawn uniformly among the cells with ``ENDPOINT_CLEARANCE_M`` of clearance, at
-    least ``min_distance_m`` and at most ``max_distance_m`` apart (the least relaxed to 40 %
-    of the free cells' extent in a small world); reachable = same 4-connected component of the
-    inflated map
-    (``scipy.ndimage.label``). Returns None after ``MAX_DRAWS`` unreachable draws.
+    least ``min_distance_m`` (relaxed to 40 % of the world's side in a small world, never
+    below ``MIN_DISTANCE_FLOOR_M``) and at most ``max_distance_m`` apart; reachable = same
+    4-connected component of the inflated map (``scipy.ndimage.label``). Returns None after
+    ``MAX_DRAWS`` unreachable draws.
     """
     v = vehicle or VehicleParams()
     spec = world.spec
     res = spec.resolution_m
-    inflated = world.free_space_mask(planner_inflation_m(v))
+    inflation = planner_inflation_m(v)
+    inflated = world.free_space_mask(inflation) & fence_mask(world, fence, inflation)
     labels, _ = ndimage.label(inflated)
     endpoints = world.free_space_mask(ENDPOINT_CLEARANCE_M)
+    endpoints &= fence_mask(world, fence, ENDPOINT_CLEARANCE_M)
     ii, jj = np.nonzero(endpoints)
     if ii.size < 2:
         return None
-    extent_m = float(max(np.ptp(ii), np.ptp(jj))) * res
-    min_d = min(min_distance_m, 0.4 * extent_m)
+    min_d = max(MIN_DISTANCE_FLOOR_M, min(min_distance_m, 0.4 * max(world.size_m)))
     unreachable = 0
     for _ in range(MAX_DRAWS * 4):
         a, b = rng.integers(0, ii.size, size=2)
@@ -378,7 +464,9 @@ def draw_start_goal(
             if unreachable >= MAX_DRAWS:
                 return None
             continue
-        oracle = _optimal_length_m(world, (int(ii[a]), int(jj[a])), (int(ii[b]), int(jj[b])), v)
+        oracle = _optimal_length_m(
+            world, (int(ii[a]), int(jj[a])), (int(ii[b]), int(jj[b])), v, fence
+        )
         return _Draw(
             _cell_centre(spec, int(ii[a]), int(jj[a])),
             _cell_centre(spec, int(ii[b]), int(jj[b])),
@@ -389,10 +477,16 @@ def draw_start_goal(
 
 
 def _optimal_length_m(
-    world: World, a: tuple[int, int], b: tuple[int, int], vehicle: VehicleParams
+    world: World,
+    a: tuple[int, int],
+    b: tuple[int, int],
+    vehicle: VehicleParams,
+    fence: Fence | None = None,
 ) -> float:
-    """Octile A* length over the cells a disc of the vehicle's radius fits in [m]."""
-    result = astar(~world.free_space_mask(vehicle.radius_m), a, b)
+    """Octile A* length over the cells a disc of the vehicle's radius fits in, inside the
+    fence minus its margin [m]."""
+    free = world.free_space_mask(vehicle.radius_m) & fence_mask(world, fence, 0.0)
+    result = astar(~free, a, b)
     if result.status is not PathStatus.FOUND:  # the inflated map's path fits the radius too
         raise RuntimeError(f"no oracle path from {a} to {b} in {world.name}")
     return float(result.length_cells) * world.spec.resolution_m
@@ -432,13 +526,22 @@ def make_scenario(
     t0 = time.perf_counter()
     spec, world, redraws = _build_kind(kind, rng)
     build_s = time.perf_counter() - t0
-    draw = draw_start_goal(world, rng, kind.min_distance_m, kind.max_distance_m)
     info: dict[str, Any] = {"build_s": round(build_s, 3), "world_redraws": redraws}
+    unreachable = 0
+    fence_draw = 0
+    for fence_draw in range(FENCE_REDRAWS if options.fences else 1):  # noqa: B007
+        fence = sample_fence(world, rng) if options.fences else None
+        draw = draw_start_goal(
+            world, rng, kind.min_distance_m, kind.max_distance_m, fence=fence_from_json(fence)
+        )
+        if draw is not None:
+            break
+        unreachable += MAX_DRAWS
+    info["fence_redraws"] = fence_draw
     if draw is None:
-        info["unreachable_draws"] = MAX_DRAWS
+        info["unreachable_draws"] = unreachable
         return None, world, info
-    info["unreachable_draws"] = draw.unreachable_draws
-    fence = sample_fence(world, draw.start_ne_m, draw.goal_ne_m, rng) if options.fences else None
+    info["unreachable_draws"] = unreachable + draw.unreachable_draws
     oracle_s = oracle_time_from_length_s(draw.oracle_length_m, PlannerParams())
     max_time = options.max_time_s if options.max_time_s is not None else 10.0 * oracle_s + 60.0
     scenario = Scenario(
@@ -485,7 +588,7 @@ def fly(world: World, scenario: Scenario, params: PlannerParams | None = None) -
         **fence_for_planner(scenario.fence),
     )
     wall_s = time.perf_counter() - t0
-    breaches = getattr(r, "fence_breaches", None)
+    breaches = r.fence_breaches
     success = r.success and not breaches
     return {
         "status": "ok" if success else "failed",
@@ -493,6 +596,9 @@ def fly(world: World, scenario: Scenario, params: PlannerParams | None = None) -
         "reason": r.reason,
         "collisions": r.collisions,
         "fence_breaches": breaches,
+        "min_fence_distance_m": round(r.min_fence_distance_m, 3)
+        if math.isfinite(r.min_fence_distance_m) else None,
+        "fence_holds": r.fence_holds,
         "min_clearance_m": round(r.min_clearance_m, 3) if math.isfinite(r.min_clearance_m)
         else None,
         "flight_time_s": round(r.flight_time_s, 3),
@@ -556,7 +662,8 @@ def summarize(rows: Sequence[Mapping[str, Any]], wall_s: float) -> dict[str, Any
     ok = [r for r in flown if r["success"]]
     clear = [r["min_clearance_m"] for r in flown if r.get("min_clearance_m") is not None]
     ratios = [r["ratio"] for r in ok if r.get("ratio") is not None]
-    breaches = [r["fence_breaches"] for r in flown if r.get("fence_breaches") is not None]
+    fenced = [r for r in flown if r["scenario"] and r["scenario"]["fence"] is not None]
+    fence_d = [r["min_fence_distance_m"] for r in fenced if r["min_fence_distance_m"] is not None]
     per_kind: dict[str, dict[str, Any]] = {}
     for name in dict.fromkeys(r["kind"] for r in rows):
         rs = [r for r in rows if r["kind"] == name]
@@ -568,6 +675,7 @@ def summarize(rows: Sequence[Mapping[str, Any]], wall_s: float) -> dict[str, Any
             "flown": len(fl),
             "successes": sum(1 for r in fl if r["success"]),
             "collisions": sum(r["collisions"] for r in fl),
+            "fence_breaches": sum(r["fence_breaches"] for r in fl),
             "unreachable_worlds": sum(1 for r in rs if r["status"] == "unreachable"),
             "errors": sum(1 for r in rs if r["status"] == "error"),
             "median_ratio": round(float(np.median(kr)), 3) if kr else None,
@@ -581,8 +689,10 @@ def summarize(rows: Sequence[Mapping[str, Any]], wall_s: float) -> dict[str, Any
         "success_rate": round(len(ok) / len(flown), 4) if flown else None,
         "collisions": int(sum(r["collisions"] for r in flown)),
         "worlds_with_collisions": sum(1 for r in flown if r["collisions"]),
-        "fence_breaches": int(sum(breaches)) if breaches else None,
-        "fences": "off: the planner takes no fence yet" if not fences_available() else "on",
+        "fenced": len(fenced),
+        "fence_breaches": int(sum(r["fence_breaches"] for r in flown)),
+        "worlds_with_fence_breaches": sum(1 for r in flown if r["fence_breaches"]),
+        "min_fence_distance_m": _quantiles(fence_d, (1, 5, 50)),
         "unreachable_worlds": sum(1 for r in rows if r["status"] == "unreachable"),
         "unreachable_draws": int(sum(r.get("unreachable_draws", 0) for r in rows)),
         "errors": sum(1 for r in rows if r["status"] == "error"),

@@ -4,7 +4,7 @@
 
     coaa-bench campaign --worlds N --seed S [--json] [--engine pool|dask] [--workers W]
                         [--address tcp://HOST:8786] [--kinds K1,K2] [--cases DIR]
-                        [--out FILE] [--max-time-s T] [--progress]
+                        [--out FILE] [--max-time-s T] [--no-fences] [--progress]
     coaa-bench campaign --replay CASE.json [--json]
 
 World ``k`` is a function of ``(S, k)`` alone (:mod:`coaa_offboard.bench.campaign`); every
@@ -67,6 +67,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--max-time-s", type=float, default=None, metavar="T",
         help="simulated time allowed per flight [s] (default 10 x oracle + 60)",
     )  # fmt: skip
+    parser.add_argument("--no-fences", action="store_true", help="fly without random fences")
     parser.add_argument("--progress", action="store_true", help="one line per world on stderr")
     parser.add_argument("--replay", type=Path, default=None, metavar="CASE.json",
                         help="fly a failure case again")  # fmt: skip
@@ -86,7 +87,7 @@ def _options(args: argparse.Namespace) -> CampaignOptions:
             raise ConfigError(f"--kinds: unknown kind(s) {unknown}; known: {','.join(KIND_NAMES)}")
     if args.max_time_s is not None and not args.max_time_s > 0:
         raise ConfigError(f"--max-time-s must be > 0, got {args.max_time_s}")
-    return CampaignOptions(kinds=kinds, max_time_s=args.max_time_s)
+    return CampaignOptions(kinds=kinds, max_time_s=args.max_time_s, fences=not args.no_fences)
 
 
 def run_campaign(
@@ -140,18 +141,20 @@ def _print_summary(s: dict[str, Any]) -> None:
     table = Table(
         title=(
             f"campaign seed {s['seed']}: {s['successes']}/{s['flown']} reachable worlds ok, "
-            f"{s['collisions']} collisions, fences {s['fences']}; {s['worlds']} worlds in "
+            f"{s['collisions']} collisions, {s['fence_breaches']} fence breaches ({s['fenced']} "
+            f"fenced); {s['worlds']} worlds in "
             f"{s['wall_s']:.0f} s ({s['worlds_per_min']} /min, {s['engine']}); min clearance "
             f"min {clear.get('min')} p5 {clear.get('p5')} m; flight/oracle p50 "
             f"{ratio.get('p50')} p90 {ratio.get('p90')}"
         )
     )
-    for col in ("kind", "worlds", "flown", "ok", "coll", "unreach", "err", "median ratio",
+    for col in ("kind", "worlds", "flown", "ok", "coll", "breach", "unreach", "err", "median ratio",
                 "min clear m", "median s"):  # fmt: skip
         table.add_column(col, justify="right")
     for name, k in s["per_kind"].items():
         table.add_row(
             name, str(k["worlds"]), str(k["flown"]), str(k["successes"]), str(k["collisions"]),
+            str(k["fence_breaches"]),
             str(k["unreachable_worlds"]), str(k["errors"]), str(k["median_ratio"]),
             str(k["min_clearance_m"]), str(k["median_wall_s"]),
         )  # fmt: skip
@@ -200,4 +203,4 @@ def run(args: argparse.Namespace) -> int:
         _print_summary(result["summary"])
     s = result["summary"]
     good = s["successes"] == s["flown"] and s["collisions"] == 0 and s["errors"] == 0
-    return 0 if good and not s["fence_breaches"] else 1
+    return 0 if good and s["fence_breaches"] == 0 else 1
