@@ -57,3 +57,29 @@ def test_a_target_beyond_the_fence_stops_the_vehicle_before_it() -> None:
     assert r.path_length_m > 30.0  # it did fly towards the fence
     assert north < 40.0 - fence.margin_m
     assert r.min_fence_distance_m > 0.0
+
+
+def test_estate_with_an_exclusion_across_the_route_is_flown_without_a_breach() -> None:
+    """The estate (seed 3) in its outline, with a block across the line from the start to the
+    first stop and a disc on the last leg (unfenced, the flight spends 57 samples in them)."""
+    world = build_world({"type": "palm_estate", "seed": 3})
+    north = world.spec.n_rows * world.spec.resolution_m
+    east = world.spec.n_cols * world.spec.resolution_m
+    fence = fence_from_shapes(
+        [_box(1.0, north - 1.0, 1.0, east - 1.0)],
+        [_box(-5.0, 30.0, 30.0, 42.0)],
+        exclusion_circles=[((80.6, 61.5), 6.0)],
+    )
+    (n0, e0), (n1, e1) = world.start, world.waypoints[0]
+    line = [(n0 + t * (n1 - n0), e0 + t * (e1 - e0)) for t in (k / 50 for k in range(51))]
+    assert not all(fence.contains(n, e) for n, e in line)  # the straight route is cut
+    cfg = SimConfig(fence=fence, state_delay_ticks=1, command_delay_ticks=1, max_time_s=300.0)
+    r = run_mission(world, PlannerParams(), cfg)
+    print(
+        f"estate + fence: success {r.success}, {r.flight_time_s:.1f} s, breaches "
+        f"{r.fence_breaches}, min fence distance {r.min_fence_distance_m:.2f} m, holds "
+        f"{r.fence_holds}, collisions {r.collisions}"
+    )
+    assert r.success, r.reason
+    assert r.fence_breaches == 0 and r.collisions == 0
+    assert r.min_fence_distance_m > 0.0
