@@ -53,6 +53,9 @@ TRIGGER_M_S = 4.5
 """Faults are injected once the true horizontal speed reaches this in FOLLOW [m/s]."""
 REST_M_S = 0.3
 """Below this true horizontal speed the vehicle is at rest [m/s]."""
+DETECT_WINDOW_S = 15.0
+"""An alarm later than this after the injection is not its detection (it is listed as
+``late_alarm``), and a vehicle still moving this long after it flew on [s]."""
 OBSERVE_AFTER_S = 6.0
 """The mock keeps flying this long after the app exits (what PX4 does next) [s]."""
 BENIGN_EVENTS = frozenset(
@@ -343,6 +346,11 @@ def judge(
         alarm = replan_event(records, t_inj)
     else:
         alarm = first_alarm(records, t_inj)
+    if alarm is not None and float(alarm["t_s"]) - t_inj > DETECT_WINDOW_S:
+        row.extra["late_alarm"] = {
+            "after_s": round(float(alarm["t_s"]) - t_inj, 2), "name": _event_name(alarm),
+        }  # fmt: skip
+        alarm = None
     if marks.detected_by_px4:
         left = np.nonzero(after & (modes != "OFFBOARD"))[0]
         row.detected = left.size > 0
@@ -370,8 +378,11 @@ def judge(
         rest = np.nonzero((t >= t_inj + 0.3) & (speed < REST_M_S))[0]
         k1 = int(rest[0]) if rest.size else t.size - 1
         d = np.hypot(p[k0 : k1 + 1, 0] - p[k0, 0], p[k0 : k1 + 1, 1] - p[k0, 1])
-        row.stale_travel_m = round(float(d.max()), 2) if d.size else None
         row.extra["at_rest_after_s"] = round(float(t[k1] - t_inj), 2) if rest.size else None
+        if rest.size and t[k1] - t_inj <= DETECT_WINDOW_S and d.size:
+            row.stale_travel_m = round(float(d.max()), 2)
+        else:
+            row.extra["flew_on"] = True  # not stopped by the fault: no stale travel
         if row.detection_s is not None:
             kd = min(int(np.searchsorted(t, t_inj + row.detection_s)), k1)
             dd = np.hypot(p[kd : k1 + 1, 0] - p[kd, 0], p[kd : k1 + 1, 1] - p[kd, 1])
@@ -596,6 +607,7 @@ SCENARIOS: dict[str, Scenario] = {
         Scenario("app-sigint", signal_name="SIGINT"),
         Scenario("low-battery", _bind(_battery, 14.0)),
         Scenario("critical-battery", _bind(_battery, 6.0)),
+        Scenario("battery-emergency", _bind(_battery, 4.0)),
         Scenario("waypoint-towards-fence", _fence, geofence=True, north_m=50.0),
         Scenario("moving-obstacle-1.5ms", _moving_obstacle),
     )

@@ -51,7 +51,6 @@ SKIPPED_ON_SITL = {
     "gps-lost": "SIH ignores 'failure gps off' (only the MAVLink simulator's GPS takes it)",
     "planner-freeze": "needs a hook inside the app (the app is a child process on SITL)",
     "event-loop-freeze": "needs a hook inside the app (the app is a child process on SITL)",
-    "low-battery": "the SIH battery drains over minutes; only 'failure battery off' is instant",
 }
 MODE_NAMES = {
     (1, 0): "MANUAL", (2, 0): "ALTCTL", (3, 0): "POSCTL", (4, 2): "TAKEOFF", (4, 3): "HOLD",
@@ -254,7 +253,7 @@ def run_sitl_row(name: str, log_dir: Path, build: Any, ports: Any) -> FaultRow:
     mission = parse_mission_yaml(text, "faults.yaml")
     world = open_world()
     params = flight_params(mission)
-    if name == "critical-battery":
+    if name == "battery-emergency":
         params["SYS_FAILURE_EN"] = 1.0
     boot = {k: v for k, v in params.items() if k not in AFTER_READY}
     px4 = Px4Sitl(
@@ -416,7 +415,14 @@ def _inject_sitl(
         node.pause()
     elif name in ("rangefinder-garbage", "rangefinder-frozen"):
         node.set_fault(name.split("-")[1])
-    elif name == "critical-battery":
+    elif name in ("low-battery", "critical-battery"):
+        # The SIH battery drains to SIM_BAT_MIN_PCT in SIM_BAT_DRAIN s: 1 s, to 14 % (below
+        # BAT_LOW_THR 15 %) or 6 % (below BAT_CRIT_THR 7 %), as the mock's rows set it.
+        pct = "14" if name == "low-battery" else "6"
+        px4.shell("param", "set", "SIM_BAT_MIN_PCT", pct)
+        px4.shell("param", "set", "SIM_BAT_DRAIN", "1")
+        marks.notes.append(f"SIM_BAT_MIN_PCT {pct}, SIM_BAT_DRAIN 1 s: battery to {pct} % in ~1 s")
+    elif name == "battery-emergency":
         out = px4.shell("failure", "battery", "off")
         marks.notes.append(f"'failure battery off' (battery empty): {out.strip()[-120:]}")
     elif name == "moving-obstacle-1.5ms":
@@ -431,6 +437,4 @@ def _inject_sitl(
         marks.mover = disc
         marks.notes.append("disc r 0.5 m, 25 m ahead, 7.5 m east, walking west at 1.5 m/s")
     elif name == "waypoint-towards-fence":
-        marks.notes.append(
-            "C-shaped geofence in the mission; PX4's own fence not uploaded by this build"
-        )
+        marks.notes.append("C-shaped geofence; the straight route to (50, 0) crosses its notch")
