@@ -251,6 +251,14 @@ class GuardianConfig:
         DO_SET_MODE repeat interval [s].
     max_prediction_s
         Longest extrapolation of the last position by its velocity [s].
+    blind_decel_m_s2
+        Without telemetry (a frozen app keeps its port), the hold moves to where a stop at
+        this deceleration ends (``v^2 / 2a`` along the last velocity) once it should have
+        ended (``v / a`` + 0.1 s), instead of the position loop flying the vehicle back
+        to the first hold point; PX4 SITL (SIH) stopped from 4.2-4.7 m/s at 4.2-4.5 m/s^2
+        on a hold at the vehicle, the mock at 4.2: 5.0 keeps the moved hold short of where
+        the vehicle stops (a short pull back rather than a creep on) [m/s^2]. None: stay at
+        the first hold point.
     pause_frozen_app
         Stop (SIGSTOP) a frozen but living app during the takeover, so that MAVSDK's thread
         cannot keep re-sending its last setpoint, and continue it (SIGCONT) afterwards.
@@ -264,9 +272,13 @@ class GuardianConfig:
     confirm_s: float = 3.0
     resend_s: float = 0.5
     max_prediction_s: float = 1.0
+    blind_decel_m_s2: float | None = 5.0
     pause_frozen_app: bool = True
 
     def __post_init__(self) -> None:
+        if self.blind_decel_m_s2 is not None and not self.blind_decel_m_s2 > 0.0:
+            raise ConfigError(f"guardian: blind_decel_m_s2 must be positive or None, got "
+                              f"{self.blind_decel_m_s2}")  # fmt: skip
         for name in ("deadline_s", "rate_hz", "settle_s", "hold_max_s", "confirm_s", "resend_s"):
             if not getattr(self, name) > 0.0:
                 raise ConfigError(f"guardian: {name} must be positive, got {getattr(self, name)}")
@@ -520,6 +532,7 @@ def take_over(
     With telemetry, the first sample slower than ``rest_speed_m_s`` (the far end of the
     stop, the speed through zero) moves the hold to where the vehicle is: a position loop
     left on the first hold point would fly it back there (``v_sp = MPC_XY_P (p_sp - p)``).
+    Blind, the hold moves to where the stop should end (``blind_decel_m_s2``).
 
     The hold keeps streaming until the end: if PX4 refuses HOLD it stays in OFFBOARD on the
     hold, and when the stream stops its offboard-loss failsafe takes a vehicle at rest.
@@ -535,6 +548,9 @@ def take_over(
     last_mode_s = -math.inf
     slow_since: float | None = None
     st = link.state
+    vn, ve = hb.velocity_ned_m_s[0], hb.velocity_ned_m_s[1]
+    speed = math.hypot(vn, ve) if math.isfinite(vn) and math.isfinite(ve) else 0.0
+    blind_stop_s = speed / config.blind_decel_m_s2 + 0.1 if config.blind_decel_m_s2 else math.inf
     while True:
         now = clock()
         link.poll()
@@ -559,6 +575,13 @@ def take_over(
             if slow and report.stopped_s is None and st.position_ned_m is not None:
                 report.stopped_s = now
                 n, e = st.position_ned_m[0], st.position_ned_m[1]
+                report.stopped_ned_m = (n, e)
+            blind = st.position_ned_m is None
+            if blind and report.stopped_s is None and elapsed >= blind_stop_s and speed > 0.0:
+                assert config.blind_decel_m_s2 is not None
+                reach_m = speed / (2.0 * config.blind_decel_m_s2)  # v^2 / 2a, per unit v
+                n, e = n + vn * reach_m, e + ve * reach_m
+                report.stopped_s = now
                 report.stopped_ned_m = (n, e)
             if slow_since is not None and now - slow_since >= config.settle_s:
                 report.at_rest_s = now

@@ -220,6 +220,13 @@ def test_take_over_without_telemetry_holds_for_hold_max_then_sends_hold_unconfir
     cfg = GuardianConfig(hold_max_s=2.0, confirm_s=1.0, resend_s=0.25)
     report = take_over(_hb(), "heartbeat_stale", link, cfg, clock=clock, sleep=clock.sleep)
     assert not report.telemetry and report.at_rest_s is None
+    # Blind: once the stop should be over (5 / 5 + 0.1 s), the hold moves to its end,
+    # 5^2 / (2 x 5) m on along the last velocity.
+    assert report.stopped_s == pytest.approx(10.05 + 5.0 / 5.0 + 0.1, abs=0.051)
+    points = [p for _t, p in link.holds]
+    assert points[0] == pytest.approx((1.5, 2.0, -5.0, math.pi / 2))
+    assert points[-1] == pytest.approx((1.5 + 25.0 / 10.0, 2.0, -5.0, math.pi / 2))
+    assert len(set(points)) == 2
     assert report.set_mode_s == pytest.approx(12.05, abs=0.051)
     assert report.hold_confirmed_s is None
     assert report.gave_up_s == pytest.approx(report.set_mode_s + 1.0, abs=0.051)
@@ -466,10 +473,9 @@ def test_app_frozen_at_5_m_s_the_guardian_stops_it(tmp_path: Path) -> None:
     assert 0.3 <= take["age_s"] < 0.4
     assert not done["telemetry"] and done["set_mode_s"] is not None
     # 0.3 s of the last setpoint, then the hold: 1.5 m + the hold's own stop; blind, the
-    # guardian cannot move the hold to the far end of the stop, so the position loop brings
-    # the vehicle back to the first hold point (over the ground it has just flown).
+    # hold moves to where the stop should end (blind_decel_m_s2), not far from where it did.
     assert r["distance_m"] <= 4.5
-    assert r["final_distance_m"] <= r["distance_m"]
+    assert r["final_distance_m"] >= r["distance_m"] - 0.6
     assert r["mode_done"] is Px4Mode.HOLD and r["mode"] is Px4Mode.HOLD
     assert r["rest_speed_m_s"] < 0.3
 
