@@ -6,7 +6,6 @@ Every assertion about what the vehicle did reads the mock's ground truth.
 from __future__ import annotations
 
 import json
-import threading
 import time
 from pathlib import Path
 from typing import Any
@@ -18,7 +17,7 @@ from simflight import fly_sim, open_world, until
 
 from coaa_offboard.app.executor import Executor, State, make_mission_planner
 from coaa_offboard.app.sim_stack import SimStack
-from coaa_offboard.core.planner import PlannerOutput
+from coaa_offboard.bench.faults_bench import HangingPlanner
 from coaa_offboard.mock import Px4Mode
 
 FAST = "  - {north_m: 110.0, east_m: 0.0}"
@@ -153,32 +152,12 @@ def test_stop_at_5_m_s_brakes_to_rest_without_swinging_back(
     assert hold - t0 < (8.0 if exact_estimate else 16.0)
 
 
-class _HangingPlanner:
-    def __init__(self, inner: Any) -> None:
-        self._inner = inner
-        self.hang = threading.Event()
-        self.release = threading.Event()
-
-    def __getattr__(self, name: str) -> Any:
-        return getattr(self._inner, name)
-
-    @property
-    def done(self) -> bool:
-        return bool(self._inner.done)
-
-    def step(self, state: Any, scan: Any, now_s: float, scan_pose: Any = None) -> PlannerOutput:
-        if self.hang.is_set():
-            self.release.wait(30.0)
-        out: PlannerOutput = self._inner.step(state, scan, now_s, scan_pose)
-        return out
-
-
 def test_planner_freeze_at_5_m_s_stops_within_4_m(tmp_path: Path) -> None:
     mission = make_mission(waypoints=FAST, v_max=5.0, cruise=5.0)
     box: dict[str, Any] = {}
 
     def wrap(p: Any) -> Any:
-        box["p"] = _HangingPlanner(p)
+        box["p"] = HangingPlanner(p)
         return box["p"]
 
     async def freeze(ex: Executor, stack: SimStack) -> None:
