@@ -79,3 +79,7 @@ class ModeTakenAway(FlightError):
 
 class LinkLost(FlightError):
     """The MAVLink link went silent."""
+
+
+class FenceBreached(FlightError):
+    """The vehicle's position is outside the mission's fence."""

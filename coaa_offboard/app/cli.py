@@ -92,6 +92,7 @@ def executor_config(mission: Mission, opts: FlyOptions, connect_url: str) -> Exe
         "end_action": mission.end_action,
         "stop_action": "land" if fs.on_signal == "land" else "hold",
         "sensor_loss_action": fs.on_sensor_loss,
+        "fence_action": {"hold": "hold", "land": "land", "return": "rtl"}[mission.fence_action],
         "sensor_hold_s": mission.sensor.staleness_hold_s,
         "sensor_abort_s": mission.sensor.staleness_abort_s,
         "connect_url": connect_url,
@@ -206,12 +207,22 @@ async def run_flight(
             TelemetryPublisher(session, vehicle) as publisher,
         ):
             zenoh_rec = ZenohRecorder(publisher, [(w.north_m, w.east_m) for w in planner.mission])
+            recorders = TeeRecorder(flight_log, zenoh_rec)
+            flight_log.event(
+                time.monotonic(),
+                "flight_start",
+                mission=mission.name,
+                vehicle=vehicle,
+                waypoints_total=len(planner.mission),
+                rate_hz=opts.rate_hz,
+                connect=connect_url,
+            )
             executor = Executor(
                 autopilot if autopilot is not None else MavsdkAutopilot(),
                 planner,
                 BridgeScanSource(bridge),
                 config,
-                recorder=TeeRecorder(flight_log, zenoh_rec),
+                recorder=recorders,
                 placement=placement,
             )
             queryable = StatusQueryable(
@@ -261,7 +272,10 @@ async def run_flight(
             "jit_warmup_s": None if executor.warmup_s is None else round(executor.warmup_s, 3),
             "tick_timing": tick_stats_ms(executor.tick_trace),
             "telemetry": dataclasses.asdict(publisher.stats()),
+            "log_complete": all(name != "FlightLog" for name, _ in recorders.errors),
         }
+        for name, exc in recorders.errors:
+            extra.setdefault("recorder_errors", {})[name] = f"{type(exc).__name__}: {exc}"
         if executor.home_used is not None:
             extra["home"] = {
                 **executor.home_used.event_fields(),

@@ -65,6 +65,7 @@ from coaa_offboard.core.setpoints import PX4_MPC_XY_P, AnchorShaper, BrakeShaper
 from coaa_offboard.errors import (
     ArmingDenied,
     ConnectionTimeout,
+    FenceBreached,
     FlightError,
     HomeMismatch,
     HomeUnavailable,
@@ -132,6 +133,7 @@ EXIT_REASONS: dict[type[BaseException], str] = {
     OffboardRejected: "offboard_rejected",
     ModeTakenAway: "mode_taken_away",
     LinkLost: "link_lost",
+    FenceBreached: "fence_breach",
     SensorLost: "sensor_lost",
     SensorError: "sensor_error",
     PlannerStalled: "planner_stalled",
@@ -375,6 +377,9 @@ class ExecutorConfig:
         On SIGINT/SIGTERM: ``hold`` or ``land`` (after a position hold).
     sensor_loss_action
         After ``sensor_abort_s`` without scans.
+    fence_action
+        When the vehicle's position is outside the mission's fence (the planner holds
+        before the fence; this is the action on an actual breach).
     watchdog_deadline_s
         Longest gap between fresh commands before the watchdog thread holds [s].
     planner_deadline_s
@@ -418,6 +423,7 @@ class ExecutorConfig:
     end_action: Action = "land"
     stop_action: Literal["hold", "land"] = "hold"
     sensor_loss_action: Action = "hold"
+    fence_action: Action = "hold"
     sensor_hold_s: float = 0.5
     sensor_abort_s: float = 5.0
     connect_url: str = "udpin://127.0.0.1:14540"
@@ -529,7 +535,14 @@ def make_mission_planner(
     if prior is not None:
         grid.load_prior(prior)
     inflation = inflation_for(vehicle_radius_m, grid.spec.resolution_m)
-    return CoaaPlanner(params, grid, waypoints, inline_replan=False, inflation_m=inflation)
+    return CoaaPlanner(
+        params,
+        grid,
+        waypoints,
+        inline_replan=False,
+        inflation_m=inflation,
+        fence=mission.fence(origin),
+    )
 
 
 class Executor:
@@ -1249,8 +1262,18 @@ class Executor:
             self.tick_trace.append((t_due, t_woke, t_send, t_sent, time.perf_counter()))
 
     def _take_output(self, now: float, out: PlannerOutput, tg: asyncio.TaskGroup) -> bool:
-        """Book-keeping of one planner output; True when the mission is complete."""
+        """Book-keeping of one planner output; True when the mission is complete.
+        FenceBreached when the vehicle's position is outside the fence."""
         self._last_out = out
+        if out.status.fence_breach:
+            self.recorder.event(
+                now, "fence_breach", outside_m=round(-out.status.fence_distance_m, 2)
+            )
+            self._exit_action = self.config.fence_action
+            raise FenceBreached(
+                f"the vehicle is {-out.status.fence_distance_m:.1f} m outside the mission's "
+                f"fence: holding, then {self.config.fence_action.upper()} (fence_action)"
+            )
         self.max_step_s = max(self.max_step_s, self.last_step_s)
         self.recorder.planner(now, out, scan=self._out_scan)
         self.astar_calls = out.status.astar_calls

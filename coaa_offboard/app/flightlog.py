@@ -2,7 +2,11 @@
 the learned map with the flown path, and the learned map as a ``map_server`` YAML.
 
 Log lines are ``{"t_s": ..., "type": "event" | "state" | "telemetry" | "command" |
-"planner", ...}``; telemetry is thinned to ``telemetry_every_s``.
+"planner", ...}``; telemetry is thinned to ``telemetry_every_s``. The file is line-buffered:
+every line reaches the operating system as it is written, so a killed app loses at most the
+line it was writing (a power cut can lose what the kernel had not yet put on the disk). A
+log without ``summary.json`` (the app was killed) gets one from :func:`rebuild_summary`
+(``coaa-summary FLIGHT_DIR``).
 """
 
 from __future__ import annotations
@@ -70,6 +74,32 @@ def tick_stats_ms(
     return out
 
 
+class Odometer:
+    """Distance flown from position estimates, counted in steps of at least ``step_m``: the
+    estimate's jitter (a few cm per sample, 20 samples a second) would otherwise add metres
+    a minute to a hovering vehicle's distance.
+
+    Parameters
+    ----------
+    step_m
+        Movement below this from the last counted point is not counted yet [m].
+    """
+
+    def __init__(self, step_m: float = 0.5) -> None:
+        self.step_m = step_m
+        self.distance_m = 0.0
+        self._anchor: tuple[float, float] | None = None
+
+    def add(self, north_m: float, east_m: float) -> None:
+        if self._anchor is None:
+            self._anchor = (north_m, east_m)
+            return
+        d = math.hypot(north_m - self._anchor[0], east_m - self._anchor[1])
+        if d >= self.step_m:
+            self.distance_m += d
+            self._anchor = (north_m, east_m)
+
+
 class FlightLog:
     """The executor's :class:`~coaa_offboard.app.executor.FlightRecorder`, writing JSONL.
 
@@ -85,14 +115,13 @@ class FlightLog:
         self.log_dir = Path(log_dir)
         self.log_dir.mkdir(parents=True, exist_ok=True)
         self.path = self.log_dir / "flight.jsonl"
-        self._f: IO[str] = self.path.open("w", encoding="utf-8")
+        self._f: IO[str] = self.path.open("w", encoding="utf-8", buffering=1)
         self._tel_every = telemetry_every_s
         self._last_tel_s = -math.inf
         self.path_ne_m: list[tuple[float, float]] = []
-        self.distance_m = 0.0
+        self._odometer = Odometer()
         self.min_obstacle_m = math.inf
         self.events: list[dict[str, Any]] = []
-        self._last_pos: tuple[float, float] | None = None
 
     def _write(self, now_s: float, kind: str, fields: dict[str, Any]) -> None:
         line = {"t_s": round(now_s, 4), "type": kind, **fields}
@@ -109,9 +138,7 @@ class FlightLog:
     def telemetry(self, now_s: float, tel: Telemetry) -> None:
         n, e, _ = tel.position_ned_m
         if math.isfinite(n) and math.isfinite(e):
-            if self._last_pos is not None:
-                self.distance_m += math.hypot(n - self._last_pos[0], e - self._last_pos[1])
-            self._last_pos = (n, e)
+            self._odometer.add(n, e)
             self.path_ne_m.append((n, e))
         if now_s - self._last_tel_s >= self._tel_every:
             self._last_tel_s = now_s
@@ -169,6 +196,11 @@ class FlightLog:
             },
         )
 
+    @property
+    def distance_m(self) -> float:
+        """Horizontal distance flown so far (:class:`Odometer`) [m]."""
+        return self._odometer.distance_m
+
     def close(self) -> None:
         if not self._f.closed:
             self._f.close()
@@ -181,19 +213,19 @@ class FlightLog:
         extra: dict[str, Any] | None = None,
     ) -> dict[str, Any]:
         """The ``summary.json`` content."""
-        out: dict[str, Any] = {
-            "waypoints_total": result.waypoints_total,
-            "waypoints_reached": result.waypoints_reached,
-            "flight_time_s": round(result.flight_time_s, 2),
-            "distance_m": round(self.distance_m, 2),
-            "astar_calls": result.astar_calls,
-            "stuck_events": result.stuck_events,
-            "setpoint_interval": interval_stats_ms(send_times_s),
-            "min_obstacle_distance_m": _finite(self.min_obstacle_m),
-            "watchdog_trips": result.watchdog_trips,
-            "exit_reason": result.exit_reason,
-            "message": result.message,
-        }
+        out = _summary_fields(
+            result.waypoints_total,
+            result.waypoints_reached,
+            result.flight_time_s,
+            self.distance_m,
+            result.astar_calls,
+            result.stuck_events,
+            send_times_s,
+            self.min_obstacle_m,
+            result.watchdog_trips,
+            result.exit_reason,
+            result.message,
+        )
         if extra:
             out.update(extra)
         return out
@@ -254,3 +286,165 @@ def plot_learned_map(
         fig.savefig(out_png, dpi=110, bbox_inches="tight")
     finally:
         plt.close(fig)
+
+
+def _summary_fields(
+    waypoints_total: int,
+    waypoints_reached: int,
+    flight_time_s: float,
+    distance_m: float,
+    astar_calls: int,
+    stuck_events: int,
+    send_times_s: list[float],
+    min_obstacle_m: float,
+    watchdog_trips: int,
+    exit_reason: str,
+    message: str,
+) -> dict[str, Any]:
+    return {
+        "waypoints_total": waypoints_total,
+        "waypoints_reached": waypoints_reached,
+        "flight_time_s": round(flight_time_s, 2),
+        "distance_m": round(distance_m, 2),
+        "astar_calls": astar_calls,
+        "stuck_events": stuck_events,
+        "setpoint_interval": interval_stats_ms(send_times_s),
+        "min_obstacle_distance_m": _finite(min_obstacle_m),
+        "watchdog_trips": watchdog_trips,
+        "exit_reason": exit_reason,
+        "message": message,
+    }
+
+
+def rebuild_summary(log_path: Path) -> dict[str, Any]:
+    """A ``summary.json`` rebuilt from ``flight.jsonl`` alone (a flight whose app was killed
+    left no summary). The distance comes from the telemetry lines (thinned: within a few
+    per cent of the live figure); a torn last line is skipped. ``exit_reason`` is ``log_ended``
+    when the log stops without the flight's end (``last_state`` says where), and
+    ``rebuilt_from_log`` is true.
+
+    Raises
+    ------
+    ValueError
+        The file holds no log line at all.
+    """
+    start: dict[str, Any] = {}
+    states: list[tuple[float, str]] = []
+    sends: list[float] = []
+    odometer = Odometer()
+    d1 = math.inf
+    astar = stuck = trips = reached = 0
+    end: dict[str, Any] | None = None
+    torn = 0
+    last_t = math.nan
+    with Path(log_path).open(encoding="utf-8") as f:
+        for raw in f:
+            try:
+                line = json.loads(raw)
+                t = float(line["t_s"])
+                kind = line["type"]
+            except (ValueError, KeyError, TypeError):
+                torn += 1  # the line being written when the app died
+                continue
+            last_t = t
+            if kind == "state":
+                states.append((t, str(line.get("state"))))
+            elif kind == "command" and line.get("fresh"):
+                sends.append(t)
+            elif kind == "telemetry":
+                pos = line.get("position_ned_m") or []
+                if len(pos) >= 2 and None not in pos[:2]:
+                    odometer.add(float(pos[0]), float(pos[1]))
+            elif kind == "planner":
+                if line.get("d1_m") is not None:
+                    d1 = min(d1, float(line["d1_m"]))
+                astar = max(astar, int(line.get("astar_calls") or 0))
+                reached = max(reached, int(line.get("mission_index") or 0))
+            elif kind == "event":
+                name = line.get("name")
+                if name == "flight_start":
+                    start = line
+                elif name == "planner" and line.get("what") == "stuck":
+                    stuck += 1
+                elif name == "watchdog_hold" and line.get("tripped_s") is not None:
+                    trips += 1
+                elif name in ("abort", "mission_complete"):
+                    end = line
+    if not states and not sends and math.isnan(last_t):
+        raise ValueError(f"{log_path}: no log line to rebuild a summary from")
+    last_state = states[-1][1] if states else "connect"
+    takeoff = next((t for t, st in states if st == "takeoff"), None)
+    total = int(start.get("waypoints_total") or 0)
+    if last_state == "done":
+        reason, message = "mission_complete", f"mission complete: {total}/{total} waypoints"
+        reached = total
+    elif end is not None and end.get("name") == "abort":
+        reason, message = str(end.get("reason")), str(end.get("message"))
+    else:
+        reason = "log_ended"
+        message = (
+            f"the log ends in {last_state.upper()} without the flight's end (the app was "
+            "killed or lost power); rebuilt from flight.jsonl"
+        )
+    out = _summary_fields(
+        total,
+        reached,
+        0.0 if takeoff is None else last_t - takeoff,
+        odometer.distance_m,
+        astar,
+        stuck,
+        sends,
+        d1,
+        trips,
+        reason,
+        message,
+    )
+    meta: dict[str, Any] = {k: start[k] for k in ("mission", "vehicle", "rate_hz") if k in start}
+    out.update(
+        {
+            "log_complete": reason != "log_ended",
+            "rebuilt_from_log": True,
+            "last_state": last_state,
+            "last_t_s": None if math.isnan(last_t) else round(last_t, 4),
+            "torn_lines": torn,
+            **meta,
+        }
+    )
+    return out
+
+
+def summary_main(argv: list[str] | None = None) -> int:
+    """``coaa-summary FLIGHT_DIR``: write the flight's summary.json from its flight.jsonl
+    when it has none (``--force``: rebuild anyway; ``--print``: to stdout only)."""
+    import argparse
+    import sys
+
+    ap = argparse.ArgumentParser(
+        prog="coaa-summary",
+        description="Rebuild a flight's summary.json from its flight.jsonl (a flight whose "
+        "app was killed has a log but no summary).",
+    )
+    ap.add_argument("flight_dir", type=Path, help="the flight's log directory")
+    ap.add_argument("--force", action="store_true", help="replace an existing summary.json")
+    ap.add_argument("--print", dest="stdout", action="store_true", help="print, write nothing")
+    opts = ap.parse_args(argv)
+    log = opts.flight_dir / "flight.jsonl"
+    target = opts.flight_dir / "summary.json"
+    if not log.is_file():
+        print(f"coaa-summary: no flight.jsonl in {opts.flight_dir}", file=sys.stderr)
+        return 2
+    try:
+        summary = rebuild_summary(log)
+    except (OSError, ValueError) as exc:
+        print(f"coaa-summary: {exc}", file=sys.stderr)
+        return 2
+    text = json.dumps(summary, indent=2) + "\n"
+    if opts.stdout:
+        sys.stdout.write(text)
+        return 0
+    if target.exists() and not opts.force:
+        print(f"coaa-summary: {target} exists (--force to replace it)", file=sys.stderr)
+        return 2
+    target.write_text(text, encoding="utf-8")
+    print(f"{target}: {summary['exit_reason']} ({summary['message']})")
+    return 0

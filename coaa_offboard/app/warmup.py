@@ -21,6 +21,7 @@ import numpy as np
 
 from coaa_offboard.core.astar import astar, benchmark_grid, clearance_layers
 from coaa_offboard.core.edt import squared_edt_bounded
+from coaa_offboard.core.fence import fence_from_shapes
 from coaa_offboard.core.grid import OccupancyGrid
 from coaa_offboard.core.gridspec import GridSpec
 from coaa_offboard.core.params import PlannerParams
@@ -75,4 +76,6 @@ def warm_up_kernels(
         leg=0,
     )
     request.solve()
+    fence = fence_from_shapes(inclusion_polygons=[[(-6.0, -6.0), (-6.0, 6.0), (6.0, 6.0)]])
+    fence.signed_distance_m(0.0, 0.0)  # the compiled per-tick fence query
     return time.perf_counter() - t0

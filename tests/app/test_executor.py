@@ -472,3 +472,31 @@ def test_a_failing_flight_log_costs_the_log_not_the_flight() -> None:
     assert ap.calls[-2:] == ["hold", "land"]
     assert isinstance(ex.recorder.error, OSError)
     assert rec.writes == 201  # tried once more, then left out
+
+
+class _BreachingPlanner(_HangingPlanner):
+    """Reports the vehicle outside the fence once it flies at 2.5 m/s (a gust, a bad
+    estimate: the planner holds before a fence, so a breach is something else's doing)."""
+
+    def step(
+        self, state: VehicleState2D, scan: Any, now_s: float, scan_pose: Any = None
+    ) -> PlannerOutput:
+        out = super().step(state, scan, now_s, scan_pose)
+        if float(np.hypot(*state.velocity_ne_m_s)) >= 2.5:
+            status = dataclasses.replace(out.status, fence_breach=True, fence_distance_m=-1.2)
+            return dataclasses.replace(out, status=status)
+        return out
+
+
+@pytest.mark.parametrize(("action", "calls"), [("hold", ["hold"]), ("land", ["hold", "land"])])
+def test_fence_breach_brakes_holds_then_runs_the_fence_action(
+    action: str, calls: list[str]
+) -> None:
+    result, ap, ex = _fly(
+        wrap=_BreachingPlanner, watchdog=True, waypoints=LONG_LEG, config={"fence_action": action}
+    )
+    assert result.exit_reason == "fence_breach"
+    assert "1.2 m outside the mission's fence" in result.message
+    assert ap.calls[-len(calls) :] == calls
+    _, last = ap.setpoints[-1]
+    assert last.hold and last.velocity_ned_m_s is None
