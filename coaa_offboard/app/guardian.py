@@ -71,6 +71,7 @@ _BODY_OFFSET = _SEQ.size
 _BODY = struct.Struct("<d d 3d 3d d d Q")
 RECORD_SIZE = _RECORD.size
 FLAG_COMMANDING = 1
+FLAG_SWITCHING = 2  # the app awaits a mode change it asked for: the longer deadline holds
 
 # PX4 custom modes (PX4_FACTS.md): main mode << 16 | sub mode << 24.
 PX4_MAIN_AUTO, PX4_SUB_LOITER = 4, 3
@@ -111,6 +112,7 @@ class Heartbeat:
     down_setpoint_m: float
     commanding: bool
     target: tuple[int, int] = (0, 0)
+    switching: bool = False
 
 
 class HeartbeatWriter:
@@ -127,6 +129,7 @@ class HeartbeatWriter:
         self._seq = 0
         self._released = False
         self._target_bits = 0
+        self._last: tuple[float, Sequence[float], Sequence[float], float, float, int] | None = None
 
     def set_target(self, system_id: int, component_id: int = 1) -> None:
         """The autopilot's MAVLink ids as the app found them (once, after connecting;
@@ -150,15 +153,19 @@ class HeartbeatWriter:
         :meth:`release` keeps the flag cleared (once released, always released)."""
         now = self._clock()
         flags = (FLAG_COMMANDING if commanding and not self._released else 0) | self._target_bits
-        self._write(
-            now,
-            now if position_s is None else position_s,
-            position_ned_m,
-            velocity_ned_m_s,
-            yaw_deg,
-            down_setpoint_m,
-            flags,
-        )
+        t_pos = now if position_s is None else position_s
+        self._last = (t_pos, position_ned_m, velocity_ned_m_s, yaw_deg, down_setpoint_m, flags)
+        self._write(now, t_pos, position_ned_m, velocity_ned_m_s, yaw_deg, down_setpoint_m, flags)
+
+    def switching(self) -> None:
+        """The app is about to await a mode change it asked for (HOLD, LAND): no command is
+        sent meanwhile, so the guardian allows ``switch_deadline_s`` instead of
+        ``deadline_s`` until the next beat (or :meth:`release`). A death still counts at
+        once."""
+        if self._last is None or self._released:
+            return
+        t_pos, p, v, yaw_deg, down_m, flags = self._last
+        self._write(self._clock(), t_pos, p, v, yaw_deg, down_m, flags | FLAG_SWITCHING)
 
     def release(self) -> None:
         """The app handed the vehicle over (HOLD/LAND, or the pilot took it): from now on
@@ -214,6 +221,7 @@ def read_heartbeat(buf: mmap.mmap | bytes | bytearray) -> Heartbeat | None:
                 down_setpoint_m=body[9],
                 commanding=bool(body[10] & FLAG_COMMANDING),
                 target=((body[10] >> 8) & 0xFF, (body[10] >> 16) & 0xFF),
+                switching=bool(body[10] & FLAG_SWITCHING),
             )
     return None  # a writer that never finishes a record is a frozen writer
 
@@ -234,6 +242,9 @@ class GuardianConfig:
     deadline_s
         Heartbeat age at which a commanding app counts as frozen [s] (longer than the
         command watchdog's 0.15 s, so that the app's own thread acts first when it can).
+    switch_deadline_s
+        Heartbeat age allowed while the app awaits a mode change it asked for
+        (:meth:`HeartbeatWriter.switching`; the executor gives the switch 3 s) [s].
     rate_hz
         Hold setpoint rate [Hz].
     rest_speed_m_s
@@ -265,6 +276,7 @@ class GuardianConfig:
     """
 
     deadline_s: float = 0.3
+    switch_deadline_s: float = 3.5
     rate_hz: float = 20.0
     rest_speed_m_s: float = 0.3
     settle_s: float = 0.5
@@ -279,17 +291,33 @@ class GuardianConfig:
         if self.blind_decel_m_s2 is not None and not self.blind_decel_m_s2 > 0.0:
             raise ConfigError(f"guardian: blind_decel_m_s2 must be positive or None, got "
                               f"{self.blind_decel_m_s2}")  # fmt: skip
-        for name in ("deadline_s", "rate_hz", "settle_s", "hold_max_s", "confirm_s", "resend_s"):
+        for name in (
+            "deadline_s",
+            "switch_deadline_s",
+            "rate_hz",
+            "settle_s",
+            "hold_max_s",
+            "confirm_s",
+            "resend_s",
+        ):
             if not getattr(self, name) > 0.0:
                 raise ConfigError(f"guardian: {name} must be positive, got {getattr(self, name)}")
 
 
-def judge(hb: Heartbeat | None, now_s: float, app_alive: bool, deadline_s: float) -> Verdict:
+def judge(
+    hb: Heartbeat | None,
+    now_s: float,
+    app_alive: bool,
+    deadline_s: float,
+    switch_deadline_s: float | None = None,
+) -> Verdict:
     """What to do about the app (pure: the takeover rule)."""
     commanding = hb is not None and hb.commanding
     if not commanding:
         return Verdict.WAIT if app_alive else Verdict.EXIT
     assert hb is not None
+    if hb.switching and switch_deadline_s is not None:
+        deadline_s = switch_deadline_s
     if not app_alive or now_s - hb.beat_s > deadline_s:
         return Verdict.TAKE_OVER
     return Verdict.WAIT
@@ -661,7 +689,8 @@ def watch(
         hb = read_heartbeat(buf)
         now = time.monotonic()
         if hb is not None and hb.commanding:
-            timeout_s = min(max(hb.beat_s + config.deadline_s - now, 0.0) + 0.002, 0.05)
+            limit_s = config.switch_deadline_s if hb.switching else config.deadline_s
+            timeout_s = min(max(hb.beat_s + limit_s - now, 0.0) + 0.002, 0.05)
         else:
             timeout_s = 0.05
         if app_alive:
@@ -679,7 +708,7 @@ def watch(
                 log("app_gone", how="pid")
         hb = read_heartbeat(buf)
         now = time.monotonic()
-        verdict = judge(hb, now, app_alive, config.deadline_s)
+        verdict = judge(hb, now, app_alive, config.deadline_s, config.switch_deadline_s)
         if verdict is Verdict.EXIT:
             log("exit", why="app gone while not commanding")
             return 0
@@ -691,7 +720,8 @@ def watch(
         # Stand down if the app came back while the link opened (nothing was sent yet).
         again = read_heartbeat(buf)
         back = app_alive and again is not None and again.seq != hb.seq
-        if back and judge(again, time.monotonic(), True, config.deadline_s) is Verdict.WAIT:
+        resumed = judge(again, time.monotonic(), True, config.deadline_s, config.switch_deadline_s)
+        if back and resumed is Verdict.WAIT:
             link.close()
             log("stand_down", why="heartbeat resumed", age_s=round(now - hb.beat_s, 4))
             continue

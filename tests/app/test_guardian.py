@@ -92,6 +92,28 @@ def test_record_round_trip_and_release() -> None:
     assert w.released and hb.target == (6, 1)
 
 
+def test_switching_marks_the_last_beat_until_the_next() -> None:
+    buf = _record()
+    t = [1.0]
+    w = HeartbeatWriter(buf, clock=lambda: t[0])
+    w.switching()  # nothing beaten yet: nothing to mark
+    assert read_heartbeat(buf) is None
+    w.beat((1.0, 2.0, -5.0), (3.0, 0.0, 0.0), position_s=0.9, yaw_deg=10.0, down_setpoint_m=-5.0)
+    t[0] = 1.2
+    w.switching()
+    hb = read_heartbeat(buf)
+    assert hb is not None and hb.switching and hb.commanding
+    assert (hb.beat_s, hb.position_s, hb.position_ned_m, hb.yaw_deg) == (
+        1.2,
+        0.9,
+        (1.0, 2.0, -5.0),
+        10.0,
+    )
+    w.beat((1.0, 2.0, -5.0), (3.0, 0.0, 0.0), position_s=1.2, yaw_deg=10.0, down_setpoint_m=-5.0)
+    hb = read_heartbeat(buf)
+    assert hb is not None and not hb.switching
+
+
 def test_a_half_written_record_is_never_read() -> None:
     buf = _record()
     w = HeartbeatWriter(buf)
@@ -115,6 +137,13 @@ def test_a_half_written_record_is_never_read() -> None:
 )
 def test_judge(hb: Heartbeat | None, now_s: float, alive: bool, verdict: Verdict) -> None:
     assert judge(hb, now_s, alive, 0.3) is verdict
+
+
+def test_judge_while_the_app_awaits_a_mode_change() -> None:
+    hb = _hb(switching=True)
+    assert judge(hb, 12.0, True, 0.3, 3.5) is Verdict.WAIT
+    assert judge(hb, 13.6, True, 0.3, 3.5) is Verdict.TAKE_OVER
+    assert judge(hb, 10.1, False, 0.3, 3.5) is Verdict.TAKE_OVER  # gone: at once
 
 
 def test_predicted_hold_extrapolates_the_estimate_by_its_age() -> None:

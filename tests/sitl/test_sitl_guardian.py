@@ -190,6 +190,9 @@ def test_app_frozen_at_5_m_s_guardian_stops_it(tmp_path: Path) -> None:
     assert 0.3 <= take["age_s"] < 0.4
     assert not done["listening_on_app_port"]
     assert r["speed_m_s"] >= 4.0
-    assert r["stop_m"] <= 4.5
+    # 0.3 s of the frozen app's last setpoint (1.3 m), the hold's stop (2 m), then the
+    # SIH estimate's creep after the hard brake (~1 m): 3.55 m (at 3.6 m/s) and 4.46 m (at
+    # 4.6 m/s) in the runs of docs/guardian.md.
+    assert r["stop_m"] <= 5.0
     assert r["distance_m"] <= 5.5
     assert any(n == NAV_HOLD for _t, n in r["nav_changes"])
