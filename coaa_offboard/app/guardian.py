@@ -266,10 +266,10 @@ class GuardianConfig:
         Without telemetry (a frozen app keeps its port), the hold moves to where a stop at
         this deceleration ends (``v^2 / 2a`` along the last velocity) once it should have
         ended (``v / a`` + 0.1 s), instead of the position loop flying the vehicle back
-        to the first hold point; PX4 SITL (SIH) stopped from 4.2-4.7 m/s at 4.2-4.5 m/s^2
-        on a hold at the vehicle, the mock at 4.2: 5.0 keeps the moved hold short of where
-        the vehicle stops (a short pull back rather than a creep on) [m/s^2]. None: stay at
-        the first hold point.
+        to the first hold point [m/s^2]. None (the default): stay at the first hold point,
+        over ground the vehicle has just flown. On PX4 SITL 5.0 did worse (4.46 m past the
+        freeze point at 4.6 m/s, against 3.26 m at 4.5 m/s without it): the first hold point
+        is a prediction, and the stop did not end where ``v^2 / 2a`` from it said.
     pause_frozen_app
         Stop (SIGSTOP) a frozen but living app during the takeover, so that MAVSDK's thread
         cannot keep re-sending its last setpoint, and continue it (SIGCONT) afterwards.
@@ -284,7 +284,7 @@ class GuardianConfig:
     confirm_s: float = 3.0
     resend_s: float = 0.5
     max_prediction_s: float = 1.0
-    blind_decel_m_s2: float | None = 5.0
+    blind_decel_m_s2: float | None = None
     pause_frozen_app: bool = True
 
     def __post_init__(self) -> None:

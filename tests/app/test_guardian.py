@@ -243,10 +243,21 @@ def test_take_over_holds_at_the_prediction_until_rest_then_switches_to_hold() ->
     assert link.holds[-1][0] == pytest.approx(report.hold_confirmed_s)  # held to the end
 
 
+def test_take_over_blind_stays_at_the_first_hold_point_by_default() -> None:
+    clock = FakeClock(10.05)
+    link = FakeLink(clock)
+    cfg = GuardianConfig(hold_max_s=2.0, confirm_s=0.5)
+    report = take_over(_hb(), "heartbeat_stale", link, cfg, clock=clock, sleep=clock.sleep)
+    assert report.stopped_s is None
+    points = {p for _t, p in link.holds}
+    assert len(points) == 1
+    assert points.pop() == pytest.approx((1.5, 2.0, -5.0, math.pi / 2))
+
+
 def test_take_over_without_telemetry_holds_for_hold_max_then_sends_hold_unconfirmed() -> None:
     clock = FakeClock(10.05)
     link = FakeLink(clock)
-    cfg = GuardianConfig(hold_max_s=2.0, confirm_s=1.0, resend_s=0.25)
+    cfg = GuardianConfig(hold_max_s=2.0, confirm_s=1.0, resend_s=0.25, blind_decel_m_s2=5.0)
     report = take_over(_hb(), "heartbeat_stale", link, cfg, clock=clock, sleep=clock.sleep)
     assert not report.telemetry and report.at_rest_s is None
     # Blind: once the stop should be over (5 / 5 + 0.1 s), the hold moves to its end,
@@ -502,9 +513,9 @@ def test_app_frozen_at_5_m_s_the_guardian_stops_it(tmp_path: Path) -> None:
     assert 0.3 <= take["age_s"] < 0.4
     assert not done["telemetry"] and done["set_mode_s"] is not None
     # 0.3 s of the last setpoint, then the hold: 1.5 m + the hold's own stop; blind, the
-    # hold moves to where the stop should end (blind_decel_m_s2), not far from where it did.
+    # position loop then brings the vehicle back to the hold point (over flown ground).
     assert r["distance_m"] <= 4.5
-    assert r["final_distance_m"] >= r["distance_m"] - 0.6
+    assert r["final_distance_m"] <= r["distance_m"]
     assert r["mode_done"] is Px4Mode.HOLD and r["mode"] is Px4Mode.HOLD
     assert r["rest_speed_m_s"] < 0.3
 

@@ -196,3 +196,23 @@ def test_app_frozen_at_5_m_s_guardian_stops_it(tmp_path: Path) -> None:
     assert r["stop_m"] <= 5.0
     assert r["distance_m"] <= 5.5
     assert any(n == NAV_HOLD for _t, n in r["nav_changes"])
+
+
+@pytest.mark.timeout(FLIGHT_TIMEOUT_S)
+def test_guarded_mission_ends_with_the_guardian_standing_down(tmp_path: Path) -> None:
+    """A whole estate mission with the guardian on: it never takes over (no false alarm on
+    this loaded 2-core machine, nor at the end's mode changes), and stands down when the
+    app stops it."""
+    from test_sitl_flights import assert_clean_flight, summary
+
+    log = tmp_path / "guardian.jsonl"
+    res = subprocess.run(
+        coaa_sitl("estate_inventory.yaml", tmp_path),
+        env=_guarded_env(log),
+        timeout=FLIGHT_TIMEOUT_S - 30,
+        check=False,
+    )
+    events = [json.loads(x)["event"] for x in log.read_text().splitlines()]
+    assert events == ["ready", "stand_down"], events
+    assert res.returncode == 0
+    assert_clean_flight(summary(tmp_path))
