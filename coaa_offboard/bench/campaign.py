@@ -53,7 +53,7 @@ from coaa_offboard.core.gridspec import GridSpec
 from coaa_offboard.core.params import PlannerParams
 from coaa_offboard.core.planner import Waypoint, inflation_for
 from coaa_offboard.errors import ConfigError
-from coaa_offboard.sim.engine import Algorithm, SimConfig, run_mission
+from coaa_offboard.sim.engine import Algorithm, RunResult, SimConfig, run_mission
 from coaa_offboard.sim.rangefinder import RangefinderParams
 from coaa_offboard.sim.vehicle import VehicleParams
 from coaa_offboard.sim.world import World
@@ -574,8 +574,14 @@ def sim_config(scenario: Scenario) -> SimConfig:
     )
 
 
-def fly(world: World, scenario: Scenario, params: PlannerParams | None = None) -> dict[str, Any]:
-    """Fly a scenario in its (walled) world; the row of figures for JSON."""
+def fly(
+    world: World,
+    scenario: Scenario,
+    params: PlannerParams | None = None,
+    keep: list[RunResult] | None = None,
+) -> dict[str, Any]:
+    """Fly a scenario in its (walled) world; the row of figures for JSON. ``keep``: a list
+    the full :class:`RunResult` (trajectory, learned map) is appended to."""
     p = params or PlannerParams()
     oracle_s = oracle_time_from_length_s(scenario.oracle_length_m, p)
     t0 = time.perf_counter()
@@ -588,6 +594,8 @@ def fly(world: World, scenario: Scenario, params: PlannerParams | None = None) -
         **fence_for_planner(scenario.fence),
     )
     wall_s = time.perf_counter() - t0
+    if keep is not None:
+        keep.append(r)
     breaches = r.fence_breaches
     success = r.success and not breaches
     return {
@@ -747,14 +755,54 @@ def load_case(path: Path) -> tuple[Scenario, dict[str, Any]]:
 _COMPARED = ("success", "collisions", "fence_breaches", "flight_time_s", "min_clearance_m")
 
 
-def replay(path: Path) -> dict[str, Any]:
-    """Fly a case file's scenario again; ``reproduced`` when the outcome matches the record."""
+def replay(path: Path, plot: Path | None = None) -> dict[str, Any]:
+    """Fly a case file's scenario again; ``reproduced`` when the outcome matches the record.
+    ``plot``: also draw the world, the fence and the flown track to that image file."""
     scenario, recorded = load_case(path)
     world = campaign_world(scenario.world)
     from coaa_offboard.app.warmup import warm_up_kernels
 
     warm_up_kernels()
-    row = fly(world, scenario)
+    runs: list[RunResult] = []
+    row = fly(world, scenario, keep=runs)
+    if plot is not None:
+        plot_case(world, scenario, runs[0], row, plot)
     same = all(row.get(k) == recorded.get(k) for k in _COMPARED if k in recorded)
     return {"case": str(path), "scenario": scenario.to_json(), "result": row,
             "recorded": recorded, "reproduced": same}  # fmt: skip
+
+
+def plot_case(
+    world: World, scenario: Scenario, run: RunResult, row: Mapping[str, Any], path: Path
+) -> None:
+    """Draw a replayed case: the world, the fence (inclusion purple, exclusions red), the
+    track (blue)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from matplotlib.patches import Circle
+
+    from coaa_offboard.sim.worlds import plot_world
+
+    n, e = world.size_m
+    fig, ax = plt.subplots(figsize=(8.0, 8.0 * n / max(e, 1e-9) + 0.8))
+    plot_world(world, ax, trajectory=run.trajectory_ne_m, show_mission=False)
+    fence = scenario.fence or {}
+    for poly, colour in [(p, "tab:purple") for p in fence.get("inclusion_polygons", [])] + [
+        (p, "tab:red") for p in fence.get("exclusion_polygons", [])
+    ]:
+        pts = np.asarray([*poly, poly[0]], dtype=np.float64)
+        ax.plot(pts[:, 1], pts[:, 0], color=colour, lw=1.2)
+    for (cn, ce), r in fence.get("exclusion_circles", []):
+        ax.add_patch(Circle((ce, cn), r, fill=False, color="tab:red", lw=1.2))
+    (sn, se), (gn, ge) = scenario.start_ne_m, scenario.goal_ne_m
+    ax.plot([se], [sn], "o", color="tab:green", ms=8)
+    ax.plot([ge], [gn], "*", color="tab:red", ms=12)
+    ax.set_title(
+        f"{scenario.kind} (campaign {scenario.campaign_seed}, world {scenario.index}): "
+        f"{row['status']}, {row['reason']}, {row['flight_time_s']} s"
+    )
+    fig.tight_layout()
+    fig.savefig(path, dpi=90)
+    plt.close(fig)

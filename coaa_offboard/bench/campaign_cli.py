@@ -5,7 +5,7 @@
     coaa-bench campaign --worlds N --seed S [--json] [--engine pool|dask] [--workers W]
                         [--address tcp://HOST:8786] [--kinds K1,K2] [--cases DIR]
                         [--out FILE] [--max-time-s T] [--no-fences] [--progress]
-    coaa-bench campaign --replay CASE.json [--json]
+    coaa-bench campaign --replay CASE.json [--json] [--plot PNG]
 
 World ``k`` is a function of ``(S, k)`` alone (:mod:`coaa_offboard.bench.campaign`); every
 failed world is written to ``--cases DIR`` (default ``campaign-cases``) as a case file that
@@ -71,6 +71,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--progress", action="store_true", help="one line per world on stderr")
     parser.add_argument("--replay", type=Path, default=None, metavar="CASE.json",
                         help="fly a failure case again")  # fmt: skip
+    parser.add_argument("--plot", type=Path, default=None, metavar="PNG",
+                        help="with --replay: draw the world, fence and track")  # fmt: skip
 
 
 def _fail(message: str) -> int:
@@ -167,7 +169,7 @@ def run(args: argparse.Namespace) -> int:
     """Run a campaign or a replay and print; returns 0, 1 or 2 (see the module doc)."""
     if args.replay is not None:
         try:
-            result = replay(args.replay)
+            result = replay(args.replay, args.plot)
         except ConfigError as exc:
             return _fail(str(exc))
         r = result["result"]

@@ -169,9 +169,11 @@ def test_failure_case_replays(tmp_path: Path, capsys: pytest.CaptureFixture[str]
     assert case["scenario"] == result["worlds"][1]["scenario"]
     assert case["result"]["reason"] == "timeout" and case["result"]["success"] is False
     assert case["replay"] == f"coaa-bench campaign --replay {files[1]}"
-    code = cli(["--replay", str(files[1]), "--json"])
+    png = tmp_path / "case.png"
+    code = cli(["--replay", str(files[1]), "--json", "--plot", str(png)])
     replayed = json.loads(capsys.readouterr().out)
     assert code == 1 and replayed["reproduced"] is True
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and png.stat().st_size > 10_000
     for key in ("success", "collisions", "flight_time_s", "min_clearance_m", "path_length_m"):
         assert replayed["result"][key] == case["result"][key]
 
