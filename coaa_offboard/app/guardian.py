@@ -403,7 +403,7 @@ class MavlinkLink:
 
     def __init__(
         self,
-        autopilot: tuple[str, int],
+        autopilot: tuple[str, int] | None,
         app_port: tuple[str, int] | None,
         *,
         target_system: int = 0,
@@ -423,15 +423,20 @@ class MavlinkLink:
         self._mav = mavlink.MAVLink(None, srcSystem=GCS_SYSTEM_ID, srcComponent=GCS_COMPONENT_ID)
         self._mav.robust_parsing = True
         self._send_sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        self._send_sock.bind(("127.0.0.1" if autopilot[0].startswith("127.") else "", 0))
+        local = autopilot is None or autopilot[0].startswith("127.")
+        self._send_sock.bind(("127.0.0.1" if local else "", 0))
         self._send_sock.setblocking(False)
         self._listen: socket.socket | None = None
         self.listening_on_app_port = False
         self.datagrams_in = {"app_port": 0, "own_port": 0}
+        self.unsent = 0
 
     def _send(self, msg: Any) -> None:
         buf = msg.pack(self._mav)
         self._mav.seq = (self._mav.seq + 1) % 256
+        if self.autopilot is None:
+            self.unsent += 1  # not learned yet (from the first datagram on the app's port)
+            return
         with contextlib.suppress(OSError):  # nobody there yet: keep going
             self._send_sock.sendto(buf, self.autopilot)
 
@@ -480,11 +485,13 @@ class MavlinkLink:
                 continue
             while True:
                 try:
-                    data, _addr = sock.recvfrom(65536)
+                    data, addr = sock.recvfrom(65536)
                 except (BlockingIOError, InterruptedError):
                     break
                 except OSError:
                     break
+                if self.autopilot is None and sock is self._listen:
+                    self.autopilot = (str(addr[0]), int(addr[1]))  # PX4 sends from its port
                 self.datagrams_in[name] += 1
                 for msg in self._mav.parse_buffer(data) or ():
                     self._take(msg)
@@ -738,6 +745,8 @@ def watch(
         extra = {
             "listening_on_app_port": getattr(link, "listening_on_app_port", None),
             "autopilot_boot_s": link.state.boot_s,
+            "autopilot": _listed(getattr(link, "autopilot", None)),
+            "unsent": getattr(link, "unsent", None),
             "target": list(getattr(link, "target", ())),
             "datagrams_in": getattr(link, "datagrams_in", None),
         }
@@ -752,7 +761,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--pipe-fd", type=int, required=True)
     p.add_argument("--app-pid", type=int, required=True)
     p.add_argument("--connect", required=True, help="the app's MAVLink URL")
-    p.add_argument("--autopilot", default=None, help="HOST:PORT of the autopilot")
+    p.add_argument(
+        "--autopilot", default=None, help="HOST:PORT of the autopilot (default: learned)"
+    )
     p.add_argument("--target-system", type=int, default=0, help="0: learn it")
     p.add_argument("--target-component", type=int, default=1)
     p.add_argument("--config", default="{}", help="GuardianConfig fields as JSON")
@@ -763,9 +774,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         signal.signal(sig, signal.SIG_IGN)
     config = GuardianConfig(**json.loads(args.config))
     kind, host, port = parse_connect_url(args.connect)
-    autopilot = (
-        _address(args.autopilot) if args.autopilot else default_autopilot_address(args.connect)
-    )
+    autopilot = _address(args.autopilot) if args.autopilot else None
     app_port = (host, port) if kind == "udpin" else None
     buf = mmap.mmap(args.record_fd, RECORD_SIZE, prot=mmap.PROT_READ)
     log = _EventLog(args.log)
@@ -778,13 +787,17 @@ def main(argv: Sequence[str] | None = None) -> int:
 
     import pymavlink.dialects.v20.common  # noqa: F401  (imported now: no delay at takeover)
 
-    log("ready", app_pid=args.app_pid, autopilot=list(autopilot), config=config.__dict__)
+    log("ready", app_pid=args.app_pid, autopilot=_listed(autopilot), config=config.__dict__)
     sys.stdout.write("ready\n")
     sys.stdout.flush()
     try:
         return watch(buf, args.pipe_fd, args.app_pid, make_link, config, log)
     finally:
         log.close()
+
+
+def _listed(address: tuple[str, int] | None) -> list[Any] | None:
+    return None if address is None else list(address)
 
 
 def _address(text: str) -> tuple[str, int]:
@@ -829,8 +842,9 @@ class Guardian:
         commands to all systems (which PX4 takes) until then."""
         parse_connect_url(connect_url)  # bad URLs fail here, in the app
         if autopilot_address is None:
-            host, port = default_autopilot_address(connect_url)
-            autopilot_address = f"{host}:{port}"
+            with contextlib.suppress(GuardianError):  # else learned when the app is gone
+                host, port = default_autopilot_address(connect_url)
+                autopilot_address = f"{host}:{port}"
         else:
             _address(autopilot_address)
         cfg = config if config is not None else GuardianConfig()
@@ -842,10 +856,11 @@ class Guardian:
             sys.executable, "-m", "coaa_offboard.app.guardian",
             "--record-fd", str(record_fd), "--pipe-fd", str(pipe_r),
             "--app-pid", str(os.getpid()), "--connect", connect_url,
-            "--autopilot", autopilot_address,
             "--target-system", str(target_system), "--target-component", str(target_component),
             "--config", json.dumps(cfg.__dict__),
         ]  # fmt: skip
+        if autopilot_address is not None:
+            cmd += ["--autopilot", autopilot_address]
         if log_path is not None:
             cmd += ["--log", str(log_path)]
         try:

@@ -5,7 +5,8 @@ position anchor that moves with the vehicle plus the cruise velocity as feed-for
 ``writer.beat(...)`` after every command sent. Prints ``guardian PID`` once the guardian
 runs and ``fast`` once the vehicle flies at 0.9 x the speed; the test then kills it.
 
-``python tests/app/guardian_app.py UDP_PORT AUTOPILOT_PORT GUARDIAN_LOG [--freeze]``;
+``python tests/app/guardian_app.py UDP_PORT AUTOPILOT_PORT GUARDIAN_LOG [--freeze]``
+(``AUTOPILOT_PORT`` 0: the guardian is not told where the autopilot is);
 ``--freeze`` stops beating (the loop keeps sending its last setpoint, as MAVSDK does for an
 app stuck holding the GIL) once fast, instead of waiting to be killed.
 """
@@ -43,8 +44,9 @@ async def fly(port: int, autopilot_port: int, log_path: str, freeze: bool) -> No
     await ap.connect(url, timeout_s=10.0)
     asyncio.get_running_loop().create_task(ap.run_telemetry())
     await ap.wait_healthy(30.0)
-    guardian = Guardian.start(url, autopilot_address=f"127.0.0.1:{autopilot_port}",
-                              log_path=log_path)  # fmt: skip
+    # AUTOPILOT_PORT 0: not given, the guardian learns it once it hears the autopilot.
+    address = f"127.0.0.1:{autopilot_port}" if autopilot_port else None
+    guardian = Guardian.start(url, autopilot_address=address, log_path=log_path)
     _say(f"guardian {guardian.proc.pid}")
     writer = guardian.writer
     writer.set_target(ap._system._system.get_system_id(), 1)

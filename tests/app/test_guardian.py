@@ -416,7 +416,7 @@ def _pid_alive(pid: int) -> bool:
     return stat.rsplit(")", 1)[1].split()[0] != "Z"
 
 
-def _fly_and_fault(tmp_path: Path, fault: str) -> dict[str, Any]:
+def _fly_and_fault(tmp_path: Path, fault: str, tell_address: bool = True) -> dict[str, Any]:
     """Fly the stand-in app (tests/app/guardian_app.py) against the mock; at 4.5 m/s kill
     it (``fault="kill"``) or let it freeze (``"freeze"``); follow the mock's truth until
     the guardian is done."""
@@ -424,7 +424,7 @@ def _fly_and_fault(tmp_path: Path, fault: str) -> dict[str, Any]:
     log = tmp_path / "guardian.jsonl"
     with MockAutopilot(_mock_config(port)) as px4:
         cmd = [sys.executable, str(REPO / "tests" / "app" / "guardian_app.py"), str(port),
-               str(px4.local_port()), str(log)]  # fmt: skip
+               str(px4.local_port() if tell_address else 0), str(log)]  # fmt: skip
         if fault == "freeze":
             cmd.append("--freeze")
         app = subprocess.Popen(cmd, stdout=subprocess.PIPE, text=True)
@@ -470,11 +470,13 @@ def _fly_and_fault(tmp_path: Path, fault: str) -> dict[str, Any]:
 
 
 @pytest.mark.timeout(120)
-def test_app_killed_at_5_m_s_the_guardian_stops_it_within_4_m(tmp_path: Path) -> None:
+@pytest.mark.parametrize("address", ["given", "learned"])
+def test_app_killed_at_5_m_s_the_guardian_stops_it_within_4_m(tmp_path: Path, address: str) -> None:
     """SIGKILL at 5 m/s (no hold, no goodbye): the guardian sees the pipe close, binds the
     dead app's port for telemetry, holds at the predicted position (no feed-forward) and
-    switches to HOLD once at rest; by the mock's truth the vehicle stops within 4 m."""
-    r = _fly_and_fault(tmp_path, "kill")
+    switches to HOLD once at rest; by the mock's truth the vehicle stops within 4 m. Not
+    told the autopilot's address, it learns it from the first datagram on that port."""
+    r = _fly_and_fault(tmp_path, "kill", tell_address=address == "given")
     done = r["events"][-1]
     confirm_s = done["hold_confirmed_s"] - done["started_s"]
     first_ms = 1e3 * (done["first_hold_s"] - done["started_s"])
@@ -490,6 +492,8 @@ def test_app_killed_at_5_m_s_the_guardian_stops_it_within_4_m(tmp_path: Path) ->
     assert r["climb_m"] <= 0.5 and r["drop_m"] <= 0.5
     assert done["listening_on_app_port"] and done["telemetry"]
     assert done["at_rest_s"] is not None and done["hold_confirmed_s"] is not None
+    assert (r["events"][0]["autopilot"] is None) is (address == "learned")
+    assert done["autopilot"] is not None and done["autopilot"][1] > 0
     assert r["mode_done"] is Px4Mode.HOLD and r["mode"] is Px4Mode.HOLD
     assert r["rest_speed_m_s"] < 0.3
 
