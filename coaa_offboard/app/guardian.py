@@ -10,8 +10,10 @@ at ``v`` about ``v / MPC_XY_P`` (5.3 m at 5 m/s) ahead. The guardian is the last
 1. The app starts it before arming (:meth:`Guardian.start`) and, every control tick,
    writes a heartbeat into shared memory (:meth:`HeartbeatWriter.beat`, a seqlock'd fixed
    record: monotonic time, the NED position and velocity estimate and its sample time, yaw,
-   the altitude setpoint, a "commanding in OFFBOARD" flag). When the app hands the vehicle
-   to HOLD/LAND itself, or the pilot takes it, it calls :meth:`HeartbeatWriter.release`.
+   the altitude setpoint, a "commanding in OFFBOARD" flag). Before it awaits a mode change
+   it asked for, it calls :meth:`HeartbeatWriter.switching` (a longer deadline until the
+   next beat); when it hands the vehicle to HOLD/LAND itself, or the pilot takes it,
+   :meth:`HeartbeatWriter.release`.
 2. The guardian watches a pipe whose write end only the app holds (end of file: the app
    is gone, seen within a millisecond or so) and the heartbeat's age. While the app is
    commanding and it is gone, or its heartbeat is older than ``deadline_s`` (0.3 s, longer
@@ -34,7 +36,8 @@ port is free. A frozen app keeps its port: the guardian then works blind (holds 
 ``hold_max_s``, sends HOLD a few times, unconfirmed).
 
 The guardian process imports pymavlink and the standard library only (no MAVSDK, numba or
-Zenoh): ``python -m coaa_offboard.app.guardian`` starts in about 0.2 s.
+Zenoh): ``python -m coaa_offboard.app.guardian`` is ready about 0.25 s after it is started
+on an idle machine (0.6-0.7 s with PX4 SITL on the other core).
 """
 
 from __future__ import annotations
