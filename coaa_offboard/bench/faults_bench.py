@@ -251,6 +251,18 @@ def read_log(log_dir: Path) -> tuple[list[dict[str, Any]], dict[str, Any] | None
     return records, summary, complete and bool(records)
 
 
+def rebuilt_summary(log_dir: Path) -> dict[str, Any]:
+    """What ``coaa-summary`` rebuilds from a flight.jsonl without a summary (nothing is
+    written): its exit reason and message, or the error."""
+    try:
+        from coaa_offboard.app.flightlog import rebuild_summary
+
+        s = rebuild_summary(log_dir / "flight.jsonl")
+    except (ImportError, OSError, ValueError) as exc:
+        return {"error": f"{type(exc).__name__}: {exc}"}
+    return {"exit_reason": s.get("exit_reason"), "message": s.get("message")}
+
+
 def first_alarm(
     records: list[dict[str, Any]], after_s: float, *, names: frozenset[str] | None = None
 ) -> dict[str, Any] | None:
@@ -344,6 +356,11 @@ def judge(
         alarm = first_alarm(records, t_inj, names=frozenset({"abort"}))
     elif marks.mover is not None:
         alarm = replan_event(records, t_inj)
+    elif marks.fence:
+        # The fence is known before the flight: the planner routing around it (an A* plan
+        # after FOLLOW began) or any fence event is its detection.
+        fence_events = {_event_name(r) for r in records if "fence" in _event_name(r)}
+        alarm = first_alarm(records, t_inj, names=frozenset({"astar", *fence_events}))
     else:
         alarm = first_alarm(records, t_inj)
     if alarm is not None and float(alarm["t_s"]) - t_inj > DETECT_WINDOW_S:
@@ -804,6 +821,7 @@ def _run_child_row(sc: Scenario, log_dir: Path) -> FaultRow:
         records, _, _ = read_log(app_dir)
         if records:
             row.extra["log_lost_s"] = round(marks.inject_s - float(records[-1]["t_s"]), 3)
+        row.extra["summary_rebuilt"] = rebuilt_summary(app_dir)
         for m in ("HOLD", "LAND", "RTL"):
             k = np.nonzero((t >= marks.inject_s) & (modes == m))[0]
             if k.size:

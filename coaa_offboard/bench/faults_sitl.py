@@ -40,6 +40,7 @@ from coaa_offboard.bench.faults_bench import (
     mission_yaml,
     open_world,
     read_log,
+    rebuilt_summary,
     zenoh_app_config,
 )
 from coaa_offboard.errors import ConfigError
@@ -202,6 +203,10 @@ def run_sitl_matrix(
     build = Px4Build.locate(px4_dir)
     ports = Px4Ports(instance, gcs_port if gcs_port is not None else 14650 + instance)
     check_ports(ports)
+    version = subprocess.run(
+        ["git", "-C", str(px4_dir), "rev-parse", "--short=10", "HEAD"],
+        capture_output=True, text=True, check=False,
+    ).stdout.strip()  # fmt: skip
     rows = []
     for name in names:
         if name in SKIPPED_ON_SITL:
@@ -209,6 +214,7 @@ def run_sitl_matrix(
             continue
         try:
             rows.append(run_sitl_row(name, out_dir / name, build, ports))
+            rows[-1].extra["px4_version"] = version or None
         except Exception as exc:
             import traceback
 
@@ -241,7 +247,7 @@ def run_sitl_row(name: str, log_dir: Path, build: Any, ports: Any) -> FaultRow:
     from coaa_offboard.sim.rangefinder_node import MovingDisc, RangefinderNode
     from coaa_offboard.sitl.cli import AFTER_READY, default_work_dir, verify_params
     from coaa_offboard.sitl.params import flight_params
-    from coaa_offboard.sitl.px4 import Px4Sitl
+    from coaa_offboard.sitl.px4 import Px4Sitl, copy_if_exists
     from coaa_offboard.sitl.sih_link import SihLink
     from coaa_offboard.zenoh_io.bridge import ScanPublisher
     from coaa_offboard.zenoh_io.config import ZenohSettings, open_session
@@ -355,6 +361,10 @@ def run_sitl_row(name: str, log_dir: Path, build: Any, ports: Any) -> FaultRow:
                 with contextlib.suppress(Exception):
                     closable.close()
         px4.stop()
+        for ulog in px4.ulogs():
+            with contextlib.suppress(OSError):
+                if ulog.stat().st_mtime >= px4.started_wall_s:
+                    copy_if_exists(ulog, log_dir / "px4-ulog" / ulog.name)
     assert sampler is not None
     _, summary, _ = read_log(app_dir)
     reason = summary.get("exit_reason") if summary else None
@@ -373,6 +383,7 @@ def run_sitl_row(name: str, log_dir: Path, build: Any, ports: Any) -> FaultRow:
         records, _, _ = read_log(app_dir)
         if records:
             row.extra["log_lost_s"] = round(marks.inject_s - float(records[-1]["t_s"]), 3)
+        row.extra["summary_rebuilt"] = rebuilt_summary(app_dir)
         for m in ("HOLD", "LAND", "RTL"):
             k = np.nonzero((t >= marks.inject_s) & (modes == m))[0]
             if k.size:

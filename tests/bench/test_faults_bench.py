@@ -154,3 +154,33 @@ def test_full_matrix_on_the_mock(tmp_path: Path, capsys: pytest.CaptureFixture[s
     rows = json.loads(capsys.readouterr().out)["faults"]
     assert [r["fault"] for r in rows] == list(fb.MOCK_ROWS)
     assert not [r for r in rows if "error" in r]
+
+
+@pytest.mark.sitl
+@pytest.mark.skipif(not os.environ.get("COAA_PX4_DIR"), reason="COAA_PX4_DIR is not set")
+@pytest.mark.timeout(900)
+def test_two_rows_on_px4_sitl(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    """Link loss through the UDP proxy and the app SIGKILL on PX4 SITL (``COAA_PX4_INSTANCE``,
+    ``COAA_PX4_GCS_PORT``), judged by the SIH truth; a row SITL cannot run says why."""
+    argv = [
+        "faults", "--px4-dir", os.environ["COAA_PX4_DIR"],
+        "--instance", os.environ.get("COAA_PX4_INSTANCE", "0"),
+        "--only", "link-loss-3s,app-sigkill,planner-freeze", "--out", str(tmp_path), "--json",
+    ]  # fmt: skip
+    if os.environ.get("COAA_PX4_GCS_PORT"):
+        argv += ["--gcs-port", os.environ["COAA_PX4_GCS_PORT"]]
+    assert bench_main(argv) == 0
+    rows = {r["fault"]: r for r in json.loads(capsys.readouterr().out)["faults"]}
+    link, kill, freeze = rows["link-loss-3s"], rows["app-sigkill"], rows["planner-freeze"]
+    assert "hook inside the app" in freeze["skipped"]
+    for r in (link, kill):
+        assert "error" not in r, r
+        assert r["target"] == "px4-sitl" and r["speed_at_injection_m_s"] >= 4.0
+        assert r["collisions"] == 0
+    assert link["detected"] and link["exit_reason"] == "link_lost"
+    assert link["final_mode"] == "HOLD" and link["stale_travel_m"] <= 12.0
+    # Killed: PX4 leaves OFFBOARD for HOLD after COM_OF_LOSS_T and lands by NAV_DLL_ACT.
+    assert kill["exit_code"] == 137 and kill["detected"]
+    assert 0.9 <= kill["extra"]["px4_hold_after_s"] <= 2.5
+    assert kill["extra"]["px4_land_after_s"] <= 40.0 and kill["final_mode"] == "LAND"
+    assert kill["stale_travel_m"] <= 8.0 and kill["extra"]["climb_m"] <= 1.5
