@@ -52,6 +52,7 @@ from coaa_offboard.core.grid import OccupancyGrid
 from coaa_offboard.core.gridspec import GridSpec
 from coaa_offboard.core.planner import (
     CoaaPlanner,
+    PlannerMode,
     PlannerOutput,
     PlanResult,
     ReplanRequest,
@@ -119,6 +120,10 @@ class StepTimeout(FlightError):
     """A state of the machine did not finish within its timeout."""
 
 
+class NoPath(FlightError):
+    """The known map has left no way to the waypoint for ``no_path_abort_s``."""
+
+
 class InternalFault(FlightError):
     """The app itself failed in flight (a planner or A* exception, a bug): the executor
     held the vehicle and switched to HOLD."""
@@ -141,6 +146,7 @@ EXIT_REASONS: dict[type[BaseException], str] = {
     Interrupted: "interrupted",
     StepTimeout: "timeout",
     InternalFault: "internal_error",
+    NoPath: "no_path",
 }
 
 
@@ -377,6 +383,10 @@ class ExecutorConfig:
         On SIGINT/SIGTERM: ``hold`` or ``land`` (after a position hold).
     sensor_loss_action
         After ``sensor_abort_s`` without scans.
+    no_path_abort_s
+        Abort (hold, then HOLD) when the planner has found no way to the waypoint for this
+        long [s] (it retries A* every 2 s meanwhile; the map can open up only if something
+        moves).
     fence_action
         When the vehicle's position is outside the mission's fence (the planner holds
         before the fence; this is the action on an actual breach).
@@ -424,6 +434,7 @@ class ExecutorConfig:
     stop_action: Literal["hold", "land"] = "hold"
     sensor_loss_action: Action = "hold"
     fence_action: Action = "hold"
+    no_path_abort_s: float = 60.0
     sensor_hold_s: float = 0.5
     sensor_abort_s: float = 5.0
     connect_url: str = "udpin://127.0.0.1:14540"
@@ -634,6 +645,7 @@ class Executor:
         self._exit_action: Action = "hold"
         self._task_error: BaseException | None = None
         self._hold_since_s = math.inf
+        self._no_path_since_s = math.inf
         self.exit_hold_s: float | None = None
         """Clock time of the hold sent on the way out of an error (None: none was needed)."""
 
@@ -1265,6 +1277,16 @@ class Executor:
         """Book-keeping of one planner output; True when the mission is complete.
         FenceBreached when the vehicle's position is outside the fence."""
         self._last_out = out
+        if out.status.mode is PlannerMode.NO_PATH:
+            self._no_path_since_s = min(self._no_path_since_s, now)
+            if now - self._no_path_since_s >= self.config.no_path_abort_s:
+                raise NoPath(
+                    f"no way to waypoint {out.status.mission_index + 1} on the map learned so "
+                    f"far for {now - self._no_path_since_s:.0f} s (A* retried every 2 s): "
+                    "holding, switching to HOLD"
+                )
+        else:
+            self._no_path_since_s = math.inf
         if out.status.fence_breach:
             self.recorder.event(
                 now, "fence_breach", outside_m=round(-out.status.fence_distance_m, 2)

@@ -20,7 +20,7 @@ from coaa_offboard.app.executor import (
     make_mission_planner,
 )
 from coaa_offboard.app.fakes import FakeAutopilot, FakeClock, FakeFaults, FakeScans
-from coaa_offboard.core.planner import PlannerOutput, VehicleState2D
+from coaa_offboard.core.planner import PlannerMode, PlannerOutput, VehicleState2D
 
 WAYPOINTS = "  - {north_m: 15.0, east_m: 0.0}\n  - {north_m: 15.0, east_m: 10.0}"
 
@@ -492,11 +492,38 @@ class _BreachingPlanner(_HangingPlanner):
 def test_fence_breach_brakes_holds_then_runs_the_fence_action(
     action: str, calls: list[str]
 ) -> None:
-    result, ap, ex = _fly(
+    result, ap, _ex = _fly(
         wrap=_BreachingPlanner, watchdog=True, waypoints=LONG_LEG, config={"fence_action": action}
     )
     assert result.exit_reason == "fence_breach"
     assert "1.2 m outside the mission's fence" in result.message
     assert ap.calls[-len(calls) :] == calls
+    _, last = ap.setpoints[-1]
+    assert last.hold and last.velocity_ned_m_s is None
+
+
+class _NoPathPlanner(_HangingPlanner):
+    """Finds no way on (walls all round, as the map has it) once at 2.5 m/s."""
+
+    blocked = False
+
+    def step(
+        self, state: VehicleState2D, scan: Any, now_s: float, scan_pose: Any = None
+    ) -> PlannerOutput:
+        out = super().step(state, scan, now_s, scan_pose)
+        self.blocked = self.blocked or float(np.hypot(*state.velocity_ne_m_s)) >= 2.5
+        if self.blocked:
+            status = dataclasses.replace(out.status, mode=PlannerMode.NO_PATH)
+            return dataclasses.replace(out, status=status, velocity_ne_m_s=np.zeros(2))
+        return out
+
+
+def test_no_path_for_no_path_abort_s_holds_and_hands_over_instead_of_hovering_on() -> None:
+    result, ap, _ex = _fly(
+        wrap=_NoPathPlanner, watchdog=True, waypoints=LONG_LEG, config={"no_path_abort_s": 5.0}
+    )
+    assert result.exit_reason == "no_path"
+    assert "no way to waypoint 1" in result.message and "for 5 s" in result.message
+    assert ap.calls[-1] == "hold" and ap.mode is Mode.HOLD
     _, last = ap.setpoints[-1]
     assert last.hold and last.velocity_ned_m_s is None
