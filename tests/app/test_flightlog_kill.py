@@ -83,7 +83,7 @@ def test_rebuilt_summary_of_a_finished_flight_agrees_with_the_live_one(tmp_path:
     sim:
       world: {type: random, kind: scattered, seed: 1}
     """
-    mission.write_text(mission_yaml("  - {north_m: 15.0, east_m: 5.0}", extra=extra))
+    mission.write_text(mission_yaml("  - {north_m: 10.0, east_m: -6.0}", extra=extra))
     log_dir = tmp_path / "log"
     assert main([str(mission), "--sim", "--log-dir", str(log_dir), "--no-progress"]) == 0
     live = json.loads((log_dir / "summary.json").read_text())
