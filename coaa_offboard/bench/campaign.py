@@ -637,6 +637,7 @@ def run_world(job: tuple[int, int, CampaignOptions]) -> dict[str, Any]:
     kind = options.kinds[index % len(options.kinds)] if options.kinds else "?"
     row: dict[str, Any] = {"index": index, "kind": kind}
     t0 = time.perf_counter()
+    c0 = time.process_time()
     scenario: Scenario | None = None
     try:
         scenario, world, info = make_scenario(seed, index, options)
@@ -650,6 +651,7 @@ def run_world(job: tuple[int, int, CampaignOptions]) -> dict[str, Any]:
                    traceback=traceback.format_exc(limit=8))  # fmt: skip
     row["scenario"] = None if scenario is None else scenario.to_json()
     row["total_s"] = round(time.perf_counter() - t0, 3)
+    row["total_cpu_s"] = round(time.process_time() - c0, 3)
     return row
 
 
@@ -689,6 +691,7 @@ def summarize(rows: Sequence[Mapping[str, Any]], wall_s: float) -> dict[str, Any
             "median_ratio": round(float(np.median(kr)), 3) if kr else None,
             "min_clearance_m": round(float(min(kc)), 3) if kc else None,
             "median_wall_s": round(float(np.median([r["total_s"] for r in rs])), 3),
+            "cpu_s": round(float(sum(r.get("total_cpu_s", 0.0) for r in rs)), 1),
         }
     return {
         "worlds": len(rows),
@@ -707,6 +710,7 @@ def summarize(rows: Sequence[Mapping[str, Any]], wall_s: float) -> dict[str, Any
         "min_clearance_m": _quantiles(clear, (1, 5, 50)),
         "ratio": _quantiles(ratios, (50, 90, 99)),
         "simulated_s": round(float(sum(r.get("flight_time_s", 0.0) for r in flown)), 1),
+        "worlds_cpu_s": round(float(sum(r.get("total_cpu_s", 0.0) for r in rows)), 1),
         "wall_s": round(wall_s, 2),
         "worlds_per_min": round(60.0 * len(rows) / wall_s, 2) if wall_s > 0 else None,
         "per_kind": per_kind,

@@ -25,7 +25,7 @@ TINY = CampaignOptions(kinds=("blocks", "random-32-10@1.5m"))
 FLOWN_KEYS = {
     "index", "kind", "status", "success", "reason", "collisions", "fence_breaches",
     "min_clearance_m", "flight_time_s", "oracle_time_s", "ratio", "path_length_m", "wall_s",
-    "build_s", "unreachable_draws", "scenario", "total_s",
+    "build_s", "unreachable_draws", "scenario", "total_s", "total_cpu_s",
 }  # fmt: skip
 # Figures that must not depend on the engine (the rest are wall-clock times).
 DETERMINISTIC = ("status", "success", "collisions", "flight_time_s", "min_clearance_m",
@@ -112,6 +112,7 @@ def test_pool_rows(tmp_path: Path) -> None:
     assert s["min_clearance_m"]["min"] == min(r["min_clearance_m"] for r in rows)
     assert s["ratio"]["p50"] == round(float(np.median([r["ratio"] for r in rows])), 3)
     assert s["worlds_per_min"] > 0 and s["fence_breaches"] == 0 and s["fenced"] == 4
+    assert 0 < s["worlds_cpu_s"] == pytest.approx(sum(r["total_cpu_s"] for r in rows), abs=0.1)
     serial = [campaign.run_world((11, k, TINY)) for k in (1, 2)]
     for a, b in zip(serial, rows[1:3], strict=True):
         assert {k: a[k] for k in DETERMINISTIC} == {k: b[k] for k in DETERMINISTIC}
