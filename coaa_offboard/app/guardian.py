@@ -409,6 +409,7 @@ class MavlinkLink:
         autopilot: tuple[str, int] | None,
         app_port: tuple[str, int] | None,
         *,
+        guess: tuple[str, int] | None = None,
         target_system: int = 0,
         target_component: int = 1,
         clock: Callable[[], float] = time.monotonic,
@@ -417,6 +418,10 @@ class MavlinkLink:
 
         self._mavlink = mavlink
         self.autopilot = autopilot
+        # A guess (PX4 SITL's port convention) is used only blind: after 0.1 s with the
+        # app's port still held; a wrong guess could be another vehicle's port.
+        self._guess = guess
+        self._opened_s = clock()
         self._app_port = app_port
         # 0: not known yet; learned from the autopilot's heartbeat (PX4 SITL instance N is
         # system N + 1), meanwhile addressed to all (PX4 takes target_system 0).
@@ -437,11 +442,14 @@ class MavlinkLink:
     def _send(self, msg: Any) -> None:
         buf = msg.pack(self._mav)
         self._mav.seq = (self._mav.seq + 1) % 256
-        if self.autopilot is None:
+        dest = self.autopilot
+        if dest is None and self._listen is None and self._clock() - self._opened_s >= 0.1:
+            dest = self._guess
+        if dest is None:
             self.unsent += 1  # not learned yet (from the first datagram on the app's port)
             return
         with contextlib.suppress(OSError):  # nobody there yet: keep going
-            self._send_sock.sendto(buf, self.autopilot)
+            self._send_sock.sendto(buf, dest)
 
     def send_hold(self, north_m: float, east_m: float, down_m: float, yaw_rad: float) -> None:
         boot_ms = int(self._clock() * 1000) & 0xFFFFFFFF
@@ -767,6 +775,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     p.add_argument(
         "--autopilot", default=None, help="HOST:PORT of the autopilot (default: learned)"
     )
+    p.add_argument("--autopilot-guess", default=None, help="HOST:PORT to try when blind")
+    p.add_argument("--probe-s", type=float, default=1.0, help="listen on the app's port [s]")
     p.add_argument("--target-system", type=int, default=0, help="0: learn it")
     p.add_argument("--target-component", type=int, default=1)
     p.add_argument("--config", default="{}", help="GuardianConfig fields as JSON")
@@ -778,6 +788,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     config = GuardianConfig(**json.loads(args.config))
     kind, host, port = parse_connect_url(args.connect)
     autopilot = _address(args.autopilot) if args.autopilot else None
+    guess = _address(args.autopilot_guess) if args.autopilot_guess else None
+    probed = None
+    if autopilot is None and kind == "udpin":
+        probed = probe_autopilot((host, port), args.probe_s)  # before the app binds it
+        autopilot = probed
     app_port = (host, port) if kind == "udpin" else None
     buf = mmap.mmap(args.record_fd, RECORD_SIZE, prot=mmap.PROT_READ)
     log = _EventLog(args.log)
@@ -785,18 +800,37 @@ def main(argv: Sequence[str] | None = None) -> int:
     def make_link(target: tuple[int, int]) -> Link:
         system, component = target if target[0] else (args.target_system, args.target_component)
         return MavlinkLink(
-            autopilot, app_port, target_system=system, target_component=component or 1
-        )
+            autopilot, app_port, guess=guess, target_system=system,
+            target_component=component or 1,
+        )  # fmt: skip
 
     import pymavlink.dialects.v20.common  # noqa: F401  (imported now: no delay at takeover)
 
-    log("ready", app_pid=args.app_pid, autopilot=_listed(autopilot), config=config.__dict__)
+    log("ready", app_pid=args.app_pid, autopilot=_listed(autopilot), probed=probed is not None,
+        guess=_listed(guess), config=config.__dict__)  # fmt: skip
     sys.stdout.write("ready\n")
     sys.stdout.flush()
     try:
         return watch(buf, args.pipe_fd, args.app_pid, make_link, config, log)
     finally:
         log.close()
+
+
+def probe_autopilot(port: tuple[str, int], listen_s: float) -> tuple[str, int] | None:
+    """The autopilot's address, from the first datagram it sends to the app's ``udpin``
+    port (PX4 streams there before anyone connects), if that port is still free: the
+    guardian starts before the app connects. None if taken or silent for ``listen_s``."""
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as sock:
+        try:
+            sock.bind(port)
+        except OSError:
+            return None
+        sock.settimeout(listen_s)
+        try:
+            _data, addr = sock.recvfrom(65536)
+        except OSError:
+            return None
+    return str(addr[0]), int(addr[1])
 
 
 def _listed(address: tuple[str, int] | None) -> list[Any] | None:
@@ -835,6 +869,7 @@ class Guardian:
         config: GuardianConfig | None = None,
         log_path: str | Path | None = None,
         ready_timeout_s: float = 10.0,
+        probe_s: float = 1.0,
     ) -> Guardian:
         """Start the guardian for the app's link ``connect_url`` (``udpin://...`` or
         ``udpout://...``); returns once it watches. Raises :class:`GuardianError`.
@@ -842,12 +877,19 @@ class Guardian:
         ``target_system``: the autopilot's MAVLink system id as the app found it (MAVSDK
         ``System.get_system_id()``; PX4 SITL instance N is N + 1); 0 makes the guardian
         learn it from the autopilot's heartbeat once it hears one, addressing its
-        commands to all systems (which PX4 takes) until then."""
+        commands to all systems (which PX4 takes) until then.
+
+        The autopilot's address: ``autopilot_address`` if given; else, for a ``udpin`` URL
+        whose port is still free (start the guardian before the app connects), the
+        sender of the first datagram there within ``probe_s``; else the sender of the
+        first datagram on the app's port once the app is dead; PX4 SITL's convention
+        (14540+N -> 14580+N) only as a guess when blind."""
         parse_connect_url(connect_url)  # bad URLs fail here, in the app
+        guess = None
         if autopilot_address is None:
             with contextlib.suppress(GuardianError):  # else learned when the app is gone
                 host, port = default_autopilot_address(connect_url)
-                autopilot_address = f"{host}:{port}"
+                guess = f"{host}:{port}"
         else:
             _address(autopilot_address)
         cfg = config if config is not None else GuardianConfig()
@@ -860,10 +902,12 @@ class Guardian:
             "--record-fd", str(record_fd), "--pipe-fd", str(pipe_r),
             "--app-pid", str(os.getpid()), "--connect", connect_url,
             "--target-system", str(target_system), "--target-component", str(target_component),
-            "--config", json.dumps(cfg.__dict__),
+            "--config", json.dumps(cfg.__dict__), "--probe-s", str(probe_s),
         ]  # fmt: skip
         if autopilot_address is not None:
             cmd += ["--autopilot", autopilot_address]
+        if guess is not None:
+            cmd += ["--autopilot-guess", guess]
         if log_path is not None:
             cmd += ["--log", str(log_path)]
         try:

@@ -383,7 +383,8 @@ def test_watch_takes_over_a_frozen_app_and_not_a_slow_one() -> None:
 # -- the process --------------------------------------------------------------------------
 def test_guardian_process_starts_and_stands_down(tmp_path: Path) -> None:
     t0 = time.monotonic()
-    g = Guardian.start("udpin://127.0.0.1:14545", log_path=tmp_path / "g.jsonl")
+    port = free_udp_port()  # nothing streams there: the probe hears nothing for 0.2 s
+    g = Guardian.start(f"udpin://127.0.0.1:{port}", log_path=tmp_path / "g.jsonl", probe_s=0.2)
     started_s = time.monotonic() - t0
     for _ in range(5):
         _beat(g.writer)
@@ -392,7 +393,7 @@ def test_guardian_process_starts_and_stands_down(tmp_path: Path) -> None:
     assert g.stop() == 0
     events = [json.loads(x) for x in (tmp_path / "g.jsonl").read_text().splitlines()]
     assert [e["event"] for e in events] == ["ready", "stand_down"]
-    assert events[0]["autopilot"] == ["127.0.0.1", 14585]
+    assert events[0]["autopilot"] is None and events[0]["guess"] is None
     print(f"\nguardian ready {started_s:.3f} s after start")
 
 
@@ -532,3 +533,80 @@ def test_the_guardian_process_imports_no_mavsdk_numba_or_zenoh() -> None:
     )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert out.stdout.strip() == "[]"
+
+
+# -- the real app (coaa-fly, wired as the executor is to be) against the mock ----------------
+@pytest.mark.timeout(180)
+def test_coaa_fly_killed_at_speed_on_the_mock_the_guardian_stops_it(tmp_path: Path) -> None:
+    """coaa-fly itself (the estate mission; the guardian wired in by
+    tests/sitl/guarded/sitecustomize.py the way the executor and the CLI are to call it)
+    against the mock PX4 in this process (SimStack: mock, rangefinder, truth): SIGKILL in
+    FOLLOW at 4.5 m/s or more by the truth; the guardian stops the vehicle within 4 m."""
+    from coaa_offboard.app.sim_stack import SimStack
+    from coaa_offboard.mission import load_mission
+    from coaa_offboard.sitl.cli import zenoh_config_text
+
+    mission_path = REPO / "missions" / "estate_inventory.yaml"
+    log = tmp_path / "guardian.jsonl"
+    with SimStack(load_mission(mission_path), estimator_error=None) as stack:
+        assert stack.mock is not None and stack.zenoh_endpoint is not None
+        px4 = stack.mock
+        mock_port = px4.local_port()
+        cfg = tmp_path / "zenoh-app.json5"
+        cfg.write_text(zenoh_config_text("app", int(stack.zenoh_endpoint.rsplit(":", 1)[1])))
+        env = dict(os.environ)
+        env["PYTHONPATH"] = os.pathsep.join(
+            [str(REPO / "tests" / "sitl" / "guarded"), *filter(None, [env.get("PYTHONPATH")])]
+        )
+        env.update(COAA_GUARDIAN_WRAP="1", COAA_GUARDIAN_LOG=str(log))
+        cmd = [sys.executable, "-m", "coaa_offboard.app.cli", str(mission_path),
+               "--connect", stack.connect_url, "--zenoh-config", str(cfg),
+               "--log-dir", str(tmp_path / "flight"), "--no-progress"]  # fmt: skip
+        app = subprocess.Popen(cmd, env=env, stdout=subprocess.DEVNULL)
+        try:
+            deadline = time.monotonic() + 120.0
+            while time.monotonic() < deadline:
+                fast = float(np.hypot(*px4.velocity_ned_m_s[:2])) >= 4.5
+                if fast and px4.mode is Px4Mode.OFFBOARD:
+                    break
+                assert app.poll() is None, f"coaa-fly exited {app.returncode} before 4.5 m/s"
+                time.sleep(0.02)
+            else:
+                raise AssertionError("coaa-fly never flew at 4.5 m/s in OFFBOARD")
+            p0, v0 = px4.position_ned_m, px4.velocity_ned_m_s
+            app.send_signal(signal.SIGKILL)
+            app.wait()
+            t0 = time.monotonic()
+            track = []
+            while time.monotonic() - t0 < 20.0 and '"done"' not in log.read_text():
+                track.append(px4.position_ned_m)
+                time.sleep(0.02)
+            t_done = time.monotonic()
+            while time.monotonic() < t_done + 3.0:  # then PX4's (the mock's) HOLD
+                track.append(px4.position_ned_m)
+                time.sleep(0.02)
+            mode, rest = px4.mode, px4.velocity_ned_m_s
+            truth = stack.truth()
+        finally:
+            if app.poll() is None:
+                app.kill()
+                app.wait()
+    events = [json.loads(x) for x in log.read_text().splitlines()]
+    kinds = [e["event"] for e in events]
+    assert kinds == ["ready", "app_gone", "take_over", "done"], kinds
+    done = events[-1]
+    pos = np.array(track)
+    dist = np.hypot(*(pos[:, :2] - p0[:2]).T)
+    print(
+        f"\ncoaa-fly killed at {np.hypot(*v0[:2]):.2f} m/s: {dist.max():.2f} m at most past "
+        f"the kill point, {dist[-1]:.2f} m at rest, HOLD confirmed "
+        f"{done['hold_confirmed_s'] - done['started_s']:.2f} s after the takeover"
+    )
+    assert done["telemetry"] and done["hold_confirmed_s"] is not None
+    assert done["target"] == [1, 1]  # the mock's system id, from the app's set_target
+    # The guardian started before the app connected: it heard the mock on the app's port.
+    assert events[0]["probed"] and events[0]["autopilot"] == done["autopilot"]
+    assert done["autopilot"] == ["127.0.0.1", mock_port]
+    assert dist.max() <= 4.0
+    assert mode is Px4Mode.HOLD and float(np.hypot(*rest[:2])) < 0.3
+    assert truth.collisions == 0

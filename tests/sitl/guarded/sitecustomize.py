@@ -10,8 +10,8 @@ guardian's JSON-lines event log. The wrapping:
 - ``Executor._send_now`` (every command sent): once, ``writer.set_target(...)`` with the
   autopilot's system id (MAVSDK's); ``writer.beat(...)`` with the newest
   estimate, the command's yaw and altitude, and whether the app commands in OFFBOARD;
-- ``Executor._switch`` (the app asks PX4 for HOLD and awaits it, no commands meanwhile):
-  ``writer.switching()`` first;
+- ``autopilot.hold()`` (the app asks PX4 for HOLD and awaits it, no commands meanwhile, in
+  ``_switch`` and ``_end_action``): ``writer.switching()`` first;
 - ``Executor._handed_over`` (HOLD/LAND taken, or the pilot took the vehicle):
   ``writer.release()``.
 """
@@ -30,13 +30,19 @@ def _wrap() -> None:
     from coaa_offboard.app.guardian import Guardian
 
     run, send_now, handed_over = ex.Executor.run, ex.Executor._send_now, ex.Executor._handed_over
-    switch = ex.Executor._switch
 
     @functools.wraps(run)
     async def guarded_run(self: Any) -> Any:
         guardian = Guardian.start(self.config.connect_url, log_path=os.environ.get(
             "COAA_GUARDIAN_LOG"))  # fmt: skip
         self._guardian = guardian
+        hold = self.autopilot.hold
+
+        async def marked_hold() -> None:  # every await of a HOLD the app asked for
+            guardian.writer.switching()
+            await hold()
+
+        self.autopilot.hold = marked_hold
         try:
             return await run(self)
         finally:
@@ -69,14 +75,6 @@ def _wrap() -> None:
         if guardian is not None:
             guardian.writer.release()
 
-    @functools.wraps(switch)
-    async def marked_switch(self: Any, action: Any) -> None:
-        guardian = getattr(self, "_guardian", None)
-        if guardian is not None:
-            guardian.writer.switching()
-        await switch(self, action)
-
-    ex.Executor._switch = marked_switch  # type: ignore[method-assign]
     ex.Executor.run = guarded_run  # type: ignore[method-assign]
     ex.Executor._send_now = beating_send_now  # type: ignore[method-assign]
     ex.Executor._handed_over = releasing_handed_over  # type: ignore[method-assign]
