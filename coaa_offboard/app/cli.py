@@ -42,6 +42,7 @@ from coaa_offboard.app.executor import (
     make_mission_planner,
 )
 from coaa_offboard.app.flightlog import FlightLog, tick_stats_ms
+from coaa_offboard.app.geofence import geofence_from_fence
 from coaa_offboard.app.home import MissionPlacement
 from coaa_offboard.app.protocols import PlannerLike
 from coaa_offboard.errors import ConfigError
@@ -224,6 +225,9 @@ async def run_flight(
                 config,
                 recorder=recorders,
                 placement=placement,
+                geofence=lambda home: geofence_from_fence(
+                    mission.fence(home if mission.frame == "geodetic" else None), home
+                ),
             )
             queryable = StatusQueryable(
                 session,

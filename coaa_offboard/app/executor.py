@@ -40,6 +40,7 @@ from typing import Any, Literal, Protocol
 import numpy as np
 
 from coaa_offboard.app.autopilot import Autopilot, Mode, Telemetry
+from coaa_offboard.app.geofence import GeofenceUpload
 from coaa_offboard.app.home import HomeUsed
 from coaa_offboard.app.protocols import PlannerLike
 from coaa_offboard.app.setpoints import (
@@ -592,9 +593,11 @@ class Executor:
         watchdog: bool = True,
         watchdog_clock: Callable[[], float] = time.monotonic,
         placement: MissionPlacement | None = None,
+        geofence: Callable[[VehicleHome], GeofenceUpload] | None = None,
     ) -> None:
         self.autopilot = autopilot
         self.placement = placement
+        self.geofence = geofence
         self.home_used: HomeUsed | None = None
         self.planner = planner
         self.scans = scans
@@ -861,6 +864,9 @@ class Executor:
         if self.placement is not None:
             left_s = cfg.health_timeout_s - (self.clock.now() - healthy_from)
             await self._place_mission(self.placement, max(left_s, 1.0))
+        if self.geofence is not None:
+            left_s = cfg.health_timeout_s - (self.clock.now() - healthy_from)
+            await self._upload_geofence(self.geofence, max(left_s, 1.0))
         await self._wait_first_scan()
         if warm is not None:
             await self._finish_warm_up(warm)
@@ -1014,6 +1020,23 @@ class Executor:
         self.home_used = used
         self.progress.home = used.text()
         self.recorder.event(self.clock.now(), "home", **used.event_fields())
+
+    async def _upload_geofence(
+        self, build: Callable[[VehicleHome], GeofenceUpload], timeout_s: float
+    ) -> None:
+        """Give PX4 the mission's fence (or clear the one an earlier flight left), read it
+        back, before arming: PX4's own geofence (GF_ACTION) stops the vehicle if the app
+        fails to (:mod:`coaa_offboard.app.geofence`)."""
+        home = await self.autopilot.home_position(timeout_s)
+        done = await self.autopilot.upload_geofence(build(home))
+        self.recorder.event(
+            self.clock.now(),
+            "px4_geofence",
+            action=done.action,
+            items=done.items,
+            verified=done.verified,
+            detail=done.detail,
+        )
 
     async def _wait_first_scan(self) -> None:
         cfg = self.config

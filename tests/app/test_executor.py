@@ -65,6 +65,7 @@ def _fly(
     watchdog: bool = False,
     recorder: Any = None,
     waypoints: str = WAYPOINTS,
+    geofence: Any = None,
 ) -> tuple[FlightResult, FakeAutopilot, Executor]:
     clock = FakeClock()
     ap = FakeAutopilot(clock, faults)
@@ -76,7 +77,10 @@ def _fly(
         clock, None if scans_silent_from_s is None else clock.now() + scans_silent_from_s
     )
     cfg = _config(end_action=mission.end_action, **(config or {}))
-    ex = Executor(ap, planner, scans, cfg, clock=clock, watchdog=watchdog, recorder=recorder)
+    ex = Executor(
+        ap, planner, scans, cfg, clock=clock, watchdog=watchdog, recorder=recorder,
+        geofence=geofence,
+    )  # fmt: skip
 
     async def main() -> FlightResult:
         async with asyncio.TaskGroup() as tg:
@@ -527,3 +531,21 @@ def test_no_path_for_no_path_abort_s_holds_and_hands_over_instead_of_hovering_on
     assert ap.calls[-1] == "hold" and ap.mode is Mode.HOLD
     _, last = ap.setpoints[-1]
     assert last.hold and last.velocity_ned_m_s is None
+
+
+def test_the_mission_fence_is_uploaded_to_px4_before_arming_and_a_refusal_arms_nothing() -> None:
+    from coaa_offboard.app.geofence import geofence_from_ned
+
+    square = [(-30.0, -30.0), (-30.0, 30.0), (30.0, 30.0), (30.0, -30.0)]
+
+    def fence(home: Any) -> Any:
+        return geofence_from_ned(home, inclusion_polygons=[square])
+
+    result, ap, _ = _fly(geofence=fence)
+    assert result.ok, result.message
+    assert ap.calls.index("upload_geofence") < ap.calls.index("arm")
+    assert len(ap.geofence.inclusion_polygons) == 1
+
+    refused, ap2, _ = _fly(FakeFaults(refuse_geofence=True), geofence=fence)
+    assert refused.exit_reason == "preflight_failed"
+    assert "arm" not in ap2.calls and ap2.setpoints == []
