@@ -25,6 +25,7 @@ FAILSAFE_PARAMS: tuple[str, ...] = (
     "NAV_DLL_ACT",
     "COM_RC_IN_MODE",
     "GF_ACTION",
+    "GF_PREDICT",
 )
 """The parameters read at PREFLIGHT."""
 
@@ -172,5 +173,18 @@ def assess(values: Mapping[str, float | None]) -> FailsafeAssessment:
         notes.append(
             "GF_ACTION = 3 (Return): a geofence breach would climb and fly straight home; "
             + _fix("GF_ACTION")
+        )
+    if gf is not None and int(gf) == 5:
+        notes.append(
+            "GF_ACTION = 5 (Land): PX4 holds 5 s, then lands where the breach left the vehicle, "
+            "outside the fence (measured on PX4 SITL: 3.9 m outside); Hold (2) keeps it there "
+            "in the air"
+        )
+    predict = got["GF_PREDICT"]
+    if predict is not None and math.isfinite(predict) and int(predict) == 1:
+        notes.append(
+            "GF_PREDICT = 1: PX4 flags a breach where its braking would end outside (measured "
+            "on PX4 SITL: 12.6 m before the edge) and its Hold then flies to the edge and 0.7 m "
+            "past it; 0 checks the position itself"
         )
     return FailsafeAssessment(got, problems, notes)

@@ -78,3 +78,14 @@ def test_return_on_geofence_breach_is_a_note() -> None:
     result = assess(_with(GF_ACTION=3))
     assert result.ok
     assert any(n.startswith("GF_ACTION = 3 (Return)") for n in result.notes)
+
+
+def test_geofence_prediction_and_land_action_are_noted() -> None:
+    from coaa_offboard.px4_safety import RECOMMENDED_PX4_PARAMS, assess
+
+    values = {**RECOMMENDED_PX4_PARAMS, "COM_RC_IN_MODE": 1, "GF_PREDICT": 1, "GF_ACTION": 5}
+    report = assess(values)
+    assert report.ok  # notes, not refusals: the app's own fence holds first
+    assert any("GF_PREDICT = 1" in n and "12.6 m" in n for n in report.notes)
+    assert any("GF_ACTION = 5 (Land)" in n for n in report.notes)
+    assert not assess({**values, "GF_PREDICT": 0, "GF_ACTION": 2}).notes

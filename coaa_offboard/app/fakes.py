@@ -93,6 +93,7 @@ class FakeAutopilot:
         self.params: dict[str, float] = {
             "COM_OF_LOSS_T": 1.0,
             "COM_RC_IN_MODE": 1,
+            "GF_PREDICT": 0,
             **RECOMMENDED_PX4_PARAMS,
         }
         if self.faults.disarmed_in_offboard:
