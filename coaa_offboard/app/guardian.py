@@ -131,6 +131,7 @@ class HeartbeatWriter:
         self._clock = clock
         self._seq = 0
         self._released = False
+        self._closed = False
         self._target_bits = 0
         self._last: tuple[float, Sequence[float], Sequence[float], float, float, int] | None = None
 
@@ -182,6 +183,10 @@ class HeartbeatWriter:
     def released(self) -> bool:
         return self._released
 
+    def close(self) -> None:
+        """No more beats (the guardian was stopped): later calls do nothing."""
+        self._closed = True
+
     def _write(
         self,
         beat_s: float,
@@ -192,6 +197,8 @@ class HeartbeatWriter:
         down_m: float,
         flags: int,
     ) -> None:
+        if self._closed:
+            return  # a beat after Guardian.stop() must not raise into the control loop
         buf = self._buf
         seq = self._seq
         _SEQ.pack_into(buf, 0, seq + 1)
@@ -942,6 +949,7 @@ class Guardian:
         if it had to be killed."""
         if timeout_s is None:
             timeout_s = self.config.hold_max_s + self.config.confirm_s + 1.0
+        self.writer.close()
         if self._pipe_w is not None:
             with contextlib.suppress(OSError):
                 os.write(self._pipe_w, b"q")

@@ -391,6 +391,7 @@ def test_guardian_process_starts_and_stands_down(tmp_path: Path) -> None:
         time.sleep(0.05)
     g.writer.release()
     assert g.stop() == 0
+    _beat(g.writer)  # after stop(): nothing, and no error
     events = [json.loads(x) for x in (tmp_path / "g.jsonl").read_text().splitlines()]
     assert [e["event"] for e in events] == ["ready", "stand_down"]
     assert events[0]["autopilot"] is None and events[0]["guess"] is None
