@@ -84,10 +84,26 @@ def _run_dask(jobs: Sequence[Job], workers: int, address: str | None) -> Iterato
         distributed: Any = importlib.import_module("distributed")
     except ImportError as exc:
         raise _missing("dask", "distributed") from exc
-    Client, LocalCluster = distributed.Client, distributed.LocalCluster
+    dask: Any = importlib.import_module("dask")
+    # Worker processes import numpy, numba and the planner; on a loaded machine that can
+    # exceed Dask's 30 s connect/tcp timeouts.
+    with dask.config.set(DASK_TIMEOUTS):
+        yield from _dask_session(distributed, jobs, workers, address)
+
+
+DASK_TIMEOUTS = {
+    "distributed.comm.timeouts.connect": "120s",
+    "distributed.comm.timeouts.tcp": "120s",
+}
+"""Dask settings for a campaign (the defaults are 30 s)."""
+
+
+def _dask_session(
+    distributed: Any, jobs: Sequence[Job], workers: int, address: str | None
+) -> Iterator[dict[str, Any]]:
     cluster = None
     if address is None:
-        cluster = LocalCluster(
+        cluster = distributed.LocalCluster(
             n_workers=workers,
             threads_per_worker=1,
             processes=True,
@@ -96,10 +112,10 @@ def _run_dask(jobs: Sequence[Job], workers: int, address: str | None) -> Iterato
             worker_dashboard_address=None,
             silence_logs=logging.ERROR,
         )
-        client = Client(cluster)
+        client = distributed.Client(cluster)
     else:
         try:
-            client = Client(address, timeout=30)
+            client = distributed.Client(address, timeout=30)
         except (OSError, TimeoutError) as exc:
             raise ConfigError(f"--address {address}: cannot reach a Dask scheduler: {exc}") from exc
     try:
