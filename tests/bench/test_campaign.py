@@ -212,3 +212,14 @@ def test_bad_case_files(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> N
             path.write_text(text)
         assert cli(["--replay", str(path)]) == 2
         assert message in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("name", ["case-1-00088-room-32-4-2.5m.json", "case-1-00063-factory.json"])
+def test_recorded_cases_are_still_drawn(name: str) -> None:
+    """Two failures of a recorded 200-world campaign (tests/data/campaign): the campaign still
+    draws exactly their scenarios from (seed, index), so their case files stay replayable."""
+    path = Path(__file__).parents[1] / "data" / "campaign" / name
+    scenario, recorded = campaign.load_case(path)
+    assert recorded["status"] == "failed" and recorded["reason"] == "timeout"
+    drawn, _, _ = campaign.make_scenario(scenario.campaign_seed, scenario.index, CampaignOptions())
+    assert drawn == scenario
