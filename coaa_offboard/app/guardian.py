@@ -132,6 +132,7 @@ class HeartbeatWriter:
         self._seq = 0
         self._released = False
         self._closed = False
+        self.commanding = False  # the last beat's flag
         self._target_bits = 0
         self._last: tuple[float, Sequence[float], Sequence[float], float, float, int] | None = None
 
@@ -158,6 +159,7 @@ class HeartbeatWriter:
         now = self._clock()
         flags = (FLAG_COMMANDING if commanding and not self._released else 0) | self._target_bits
         t_pos = now if position_s is None else position_s
+        self.commanding = bool(flags & FLAG_COMMANDING)
         self._last = (t_pos, position_ned_m, velocity_ned_m_s, yaw_deg, down_setpoint_m, flags)
         self._write(now, t_pos, position_ned_m, velocity_ned_m_s, yaw_deg, down_setpoint_m, flags)
 
@@ -175,6 +177,7 @@ class HeartbeatWriter:
         """The app handed the vehicle over (HOLD/LAND, or the pilot took it): from now on
         the guardian does nothing, whatever happens to the app."""
         self._released = True
+        self.commanding = False
         now = self._clock()
         nan3 = (math.nan, math.nan, math.nan)
         self._write(now, now, nan3, nan3, math.nan, math.nan, self._target_bits)
@@ -942,26 +945,31 @@ class Guardian:
         return guardian
 
     def stop(self, timeout_s: float | None = None) -> int | None:
-        """Ask the guardian to stand down (after the flight, the vehicle handed over or on
-        the ground) and wait for it, at most ``timeout_s`` (default: a whole takeover,
-        ``hold_max_s + confirm_s + 1`` s: one under way is not cut short); returns its exit
-        code (0 stood down, 3 it took over and HOLD was confirmed, 4 not confirmed), None
-        if it had to be killed."""
+        """After the flight. If the app released the vehicle (or never commanded), ask the
+        guardian to stand down and wait for it, at most ``timeout_s`` (default: a whole
+        takeover, ``hold_max_s + confirm_s + 1`` s: one under way is not cut short);
+        returns its exit code (0 stood down, 3 it took over and HOLD was confirmed, 4 not
+        confirmed), None if it had to be killed. If the app is still commanding (its own
+        hand-over to HOLD failed), the guardian is left to take over, as if the app had
+        died (call it after the app's link is closed, so that it can take the app's port);
+        returns None at once."""
         if timeout_s is None:
             timeout_s = self.config.hold_max_s + self.config.confirm_s + 1.0
+        hand_over = self.writer.commanding
         self.writer.close()
         if self._pipe_w is not None:
-            with contextlib.suppress(OSError):
-                os.write(self._pipe_w, b"q")
+            if not hand_over:
+                with contextlib.suppress(OSError):
+                    os.write(self._pipe_w, b"q")
             os.close(self._pipe_w)
             self._pipe_w = None
-        code: int | None
-        try:
-            code = self.proc.wait(timeout_s)
-        except subprocess.TimeoutExpired:
-            self.proc.kill()
-            self.proc.wait()
-            code = None
+        code: int | None = None
+        if not hand_over:  # else it runs on by itself (its own session) and exits when done
+            try:
+                code = self.proc.wait(timeout_s)
+            except subprocess.TimeoutExpired:
+                self.proc.kill()
+                self.proc.wait()
         if self.proc.stdout is not None:
             self.proc.stdout.close()
         with contextlib.suppress(BufferError, ValueError):

@@ -398,6 +398,21 @@ def test_guardian_process_starts_and_stands_down(tmp_path: Path) -> None:
     print(f"\nguardian ready {started_s:.3f} s after start")
 
 
+def test_stop_while_still_commanding_hands_the_vehicle_to_the_guardian(tmp_path: Path) -> None:
+    """The app's own hand-over failed and it leaves: stop() does not ask the guardian to
+    stand down, it takes over as for a dead app (blind here: nothing answers)."""
+    cfg = GuardianConfig(hold_max_s=0.5, confirm_s=0.5)
+    g = Guardian.start(f"udpin://127.0.0.1:{free_udp_port()}", autopilot_address=
+                       f"127.0.0.1:{free_udp_port()}", config=cfg, log_path=tmp_path / "g.jsonl",
+                       probe_s=0.1)  # fmt: skip
+    _beat(g.writer)
+    assert g.stop() is None
+    assert g.proc.wait(10.0) == 4  # took over; HOLD not confirmed (no autopilot)
+    events = [json.loads(x) for x in (tmp_path / "g.jsonl").read_text().splitlines()]
+    assert [e["event"] for e in events] == ["ready", "app_gone", "take_over", "done"]
+    assert events[-1]["holds_sent"] >= 10 and events[-1]["set_modes_sent"] >= 1
+
+
 def test_guardian_start_refuses_a_serial_url() -> None:
     with pytest.raises(GuardianError, match="serial"):
         Guardian.start("serial:///dev/ttyUSB0:921600")
