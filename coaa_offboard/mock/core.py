@@ -443,7 +443,9 @@ class AutopilotCore(Px4Commander):
                 params = [msg.param1, msg.param2, msg.param3, msg.param4, msg.x, msg.y, msg.z]
                 self._command(msg, msg.command, params, link)
         elif name == "SET_POSITION_TARGET_LOCAL_NED":
-            if msg.target_system == self.sysid:
+            # PX4 takes a setpoint addressed to it or to all (target 0), from any sender
+            # (mavlink_receiver.cpp, handle_message_set_position_target_local_ned).
+            if msg.target_system in (0, self.sysid):
                 self._offboard_setpoint(msg, now_s)
         elif name == "PING":
             if msg.target_system == 0 and msg.target_component == 0:
