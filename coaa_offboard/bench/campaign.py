@@ -1,16 +1,16 @@
 """``coaa-bench campaign --worlds N --seed S``: COAA* flown in many seeded random worlds.
 
-World ``k`` of a campaign is a pure function of ``(S, k)``: its kind is ``KINDS[k % len]``
-(every kind in turn), its seed, start, goal and simulation seed come from
-``np.random.default_rng([S, k])``. Each world is walled (:func:`walled`), so the world is all
-there is and no flight can leave it to go round.
+World ``k`` of a campaign is a pure function of ``(S, k)``: its kind is ``kinds[k % len]``
+(every kind of :data:`KINDS` in turn, or those chosen); its seed, fence, start, goal and
+sensor seed come from ``np.random.default_rng([S, k])``. Each world is walled
+(:func:`walled`), so the world is all there is and no flight can leave it to go round.
 
 Start and goal are drawn uniformly from the cells that keep ``ENDPOINT_CLEARANCE_M`` from
-every obstacle, at least ``min_distance`` apart; a pair counts as *reachable* when both lie in
-one 4-connected component (``scipy.ndimage.label``) of the planner's inflated map (cells whose
-centre is at least the A* inflation, the vehicle radius plus one map cell, from every
-obstacle: :meth:`World.free_space_mask`, conservative). Unreachable draws are counted and
-drawn again; only reachable pairs are flown.
+every obstacle and lie inside the fence, 15-45 m apart (:class:`WorldKind`); a pair counts
+as *reachable* when both lie in one 4-connected component (``scipy.ndimage.label``) of the
+planner's inflated map (cells whose centre is at least the A* inflation, the vehicle radius
+plus one map cell, from every obstacle: :meth:`World.free_space_mask`, conservative).
+Unreachable draws are counted and drawn again; only reachable pairs are flown.
 
 The flight: :func:`coaa_offboard.sim.engine.run_mission` with the PX4 vehicle model, one
 control period of latency each way (state and command, as ``coaa-fly`` on MAVSDK), and a
@@ -38,7 +38,7 @@ import math
 import time
 import traceback
 from collections.abc import Mapping, Sequence
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
 
@@ -284,7 +284,6 @@ class _Draw:
     goal_ne_m: tuple[float, float]
     oracle_length_m: float
     unreachable_draws: int
-    extra: dict[str, Any] = field(default_factory=dict)
 
 
 def walled(world: World, thickness_m: float = WALL_M) -> World:
