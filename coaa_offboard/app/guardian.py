@@ -520,8 +520,14 @@ class MavlinkLink:
     def _take(self, msg: Any) -> None:
         name = msg.get_type()
         src = (msg.get_srcSystem(), msg.get_srcComponent())
-        learn = self.target[0] == 0 and name == "HEARTBEAT" and src[1] == self.target[1]
-        if learn and msg.autopilot != MAV_AUTOPILOT_INVALID and msg.type != MAV_TYPE_GCS:
+        # Not told the vehicle's id: the first message from the autopilot's component (the
+        # 30-50 Hz streams, not only the 1 Hz heartbeat) gives it; not a ground station's.
+        learn = self.target[0] == 0 and src[1] == self.target[1] and src[0] != GCS_SYSTEM_ID
+        if name == "HEARTBEAT" and (
+            msg.autopilot == MAV_AUTOPILOT_INVALID or msg.type == MAV_TYPE_GCS
+        ):
+            learn = False
+        if learn:
             self.target = src
         if src != self.target:
             return

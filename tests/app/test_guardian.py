@@ -160,6 +160,46 @@ def test_autopilot_address() -> None:
         default_autopilot_address("serial:///dev/ttyACM0:57600")
 
 
+# -- the MAVLink link -----------------------------------------------------------------------
+def test_link_learns_the_autopilot_from_the_app_port() -> None:
+    """Not told where the autopilot is nor its id: the first datagram on the (dead) app's
+    port gives both; the hold then goes there, addressed to that system, position only."""
+    import socket
+
+    from pymavlink.dialects.v20 import common as mavlink
+
+    from coaa_offboard.app.guardian import TYPE_MASK_POSITION_YAW, MavlinkLink
+
+    app_port = free_udp_port()
+    px4 = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    px4.bind(("127.0.0.1", 0))
+    px4.settimeout(2.0)
+    mav = mavlink.MAVLink(None, srcSystem=6, srcComponent=1)
+    link = MavlinkLink(None, ("127.0.0.1", app_port))
+    try:
+        link.send_hold(1.0, 2.0, -5.0, 0.0)
+        assert link.unsent == 1  # nowhere to send yet
+        link.poll()
+        assert link.listening_on_app_port
+        msg = mavlink.MAVLink_local_position_ned_message(1000, 1.0, 2.0, -5.0, 3.0, 4.0, 0.0)
+        px4.sendto(msg.pack(mav), ("127.0.0.1", app_port))
+        time.sleep(0.05)
+        link.poll()
+        assert link.autopilot == px4.getsockname() and link.target == (6, 1)
+        assert link.state.speed_m_s == pytest.approx(5.0)
+        assert link.state.position_ned_m == pytest.approx((1.0, 2.0, -5.0))
+        link.send_hold(1.5, 2.5, -5.0, 0.5)
+        reader = mavlink.MAVLink(None)
+        (sp,) = reader.parse_buffer(px4.recv(65536))
+        assert sp.get_type() == "SET_POSITION_TARGET_LOCAL_NED"
+        assert (sp.target_system, sp.target_component, sp.coordinate_frame) == (6, 1, 1)
+        assert sp.type_mask == TYPE_MASK_POSITION_YAW
+        assert (sp.x, sp.y, sp.z, sp.yaw) == pytest.approx((1.5, 2.5, -5.0, 0.5))
+    finally:
+        link.close()
+        px4.close()
+
+
 # -- the takeover with a fake link -------------------------------------------------------
 class FakeClock:
     def __init__(self, t_s: float) -> None:
