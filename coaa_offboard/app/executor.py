@@ -222,6 +222,54 @@ class BridgeScanSource:
         return ScanReading(sample.scan, sample.seq, sample.received_s)
 
 
+class ScanFreshness:
+    """When the scan stream last told something new: a rangefinder whose driver hangs may
+    go on publishing its last scan with fresh timestamps, which every check of the message
+    itself passes. A moving vehicle never sees the same ranges twice, bit for bit, so a run
+    of identical scans (with at least one return: an empty field looks the same from
+    anywhere) while the vehicle moved ``moved_m`` or more is a frozen sensor, and the stream
+    counts as silent from the first scan of the run.
+
+    Parameters
+    ----------
+    moved_m
+        How far the vehicle must move over identical scans to call them frozen [m].
+    """
+
+    def __init__(self, moved_m: float = 1.0) -> None:
+        self.moved_m = moved_m
+        self.frozen = False
+        self.repeats = 0
+        self._seq = -1
+        self._ranges: np.ndarray | None = None
+        self._since_s = -math.inf
+        self._at: tuple[float, float] = (0.0, 0.0)
+
+    def fresh_since_s(self, reading: ScanReading, north_m: float, east_m: float) -> float:
+        """The arrival time [s] the stream's age counts from: ``reading.received_s``, or
+        the first scan's of a frozen run."""
+        if reading.seq != self._seq:
+            self._seq = reading.seq
+            ranges = reading.scan.ranges_m
+            same = (
+                self._ranges is not None
+                and ranges.shape == self._ranges.shape
+                and bool(np.isfinite(ranges).any())
+                and np.array_equal(ranges, self._ranges, equal_nan=True)
+            )
+            if same:
+                self.repeats += 1
+                moved = math.hypot(north_m - self._at[0], east_m - self._at[1])
+                self.frozen = self.frozen or moved >= self.moved_m
+            else:
+                self._ranges = np.array(ranges, copy=True)
+                self._since_s = reading.received_s
+                self._at = (north_m, east_m)
+                self.frozen = False
+                self.repeats = 0
+        return self._since_s if self.frozen else reading.received_s
+
+
 class MissionPlacement(Protocol):
     """Builds the planner once the vehicle's home is known (geodetic missions,
     :class:`coaa_offboard.app.home.MissionPlacement`)."""
@@ -649,6 +697,7 @@ class Executor:
         self._task_error: BaseException | None = None
         self._hold_since_s = math.inf
         self._no_path_since_s = math.inf
+        self._freshness = ScanFreshness()
         self.exit_hold_s: float | None = None
         """Clock time of the hold sent on the way out of an error (None: none was needed)."""
 
@@ -1204,12 +1253,29 @@ class Executor:
                 await self._stop_flight(tel)
             self._check_link_and_mode(tel, now)
             reading = self.scans.latest()
-            age = math.inf if reading is None else now - reading.received_s
+            if reading is None:
+                age = math.inf
+            else:
+                was_frozen = self._freshness.frozen
+                fresh_s = self._freshness.fresh_since_s(
+                    reading, tel.position_ned_m[0], tel.position_ned_m[1]
+                )
+                age = now - fresh_s
+                if self._freshness.frozen and not was_frozen:
+                    self.recorder.event(
+                        now, "sensor_frozen", repeats=self._freshness.repeats, since_s=fresh_s
+                    )
             if age >= cfg.sensor_abort_s:
+                what = (
+                    f"the rangefinder has repeated one scan for {age:.1f} s while the vehicle "
+                    "moved (a frozen sensor)"
+                    if self._freshness.frozen
+                    else f"no scan for {age:.1f} s"
+                )
                 await self._abort_hold(
                     tel,
                     SensorLost(
-                        f"no scan for {age:.1f} s (limit {cfg.sensor_abort_s:.1f} s): "
+                        f"{what} (limit {cfg.sensor_abort_s:.1f} s): "
                         f"aborting, action {cfg.sensor_loss_action}"
                     ),
                     cfg.sensor_loss_action,

@@ -549,3 +549,64 @@ def test_the_mission_fence_is_uploaded_to_px4_before_arming_and_a_refusal_arms_n
     refused, ap2, _ = _fly(FakeFaults(refuse_geofence=True), geofence=fence)
     assert refused.exit_reason == "preflight_failed"
     assert "arm" not in ap2.calls and ap2.setpoints == []
+
+
+class _FrozenScans(FakeScans):
+    """Scans with one return ahead; from ``frozen_from_s`` on, the same scan again and again
+    with fresh sequence numbers and arrival times (a hung driver's publisher)."""
+
+    def __init__(self, clock: FakeClock, frozen_from_s: float) -> None:
+        super().__init__(clock)
+        self.frozen_from_s = frozen_from_s
+        self._k = 0
+
+    def latest(self) -> Any:
+        from coaa_offboard.app.executor import ScanReading
+
+        reading = super().latest()
+        assert reading is not None
+        now = self.clock.now()
+        if now < self.frozen_from_s:
+            self._k += 1
+        ranges = reading.scan.ranges_m.copy()
+        ranges[0] = 9.0 - 0.01 * (self._k % 50)  # a wall far ahead, a little nearer each time
+        scan = dataclasses.replace(reading.scan, ranges_m=ranges)
+        return ScanReading(scan, reading.seq, reading.received_s)
+
+
+def test_a_frozen_rangefinder_is_a_silent_one() -> None:
+    clock = FakeClock()
+    ap = FakeAutopilot(clock)
+    mission = make_mission(waypoints=LONG_LEG)
+    scans = _FrozenScans(clock, frozen_from_s=clock.now() + 8.0)
+    ex = Executor(
+        ap, make_mission_planner(mission, 20.0), scans, _config(), clock=clock, watchdog=True
+    )
+    try:
+        result = asyncio.run(asyncio.wait_for(ex.run(), 60.0))
+    finally:
+        ex.close()
+    assert result.exit_reason == "sensor_lost", result.message
+    assert "repeated one scan" in result.message and "frozen" in result.message
+    assert ap.calls[-1] == "hold"
+    _, last = ap.setpoints[-1]
+    assert last.hold and last.velocity_ned_m_s is None
+
+
+def test_identical_scans_while_hovering_or_with_no_return_are_not_frozen() -> None:
+    from coaa_offboard.app.executor import ScanFreshness, ScanReading
+    from coaa_offboard.app.fakes import empty_scan
+
+    wall = empty_scan()
+    wall = dataclasses.replace(wall, ranges_m=np.where(np.arange(36) == 0, 4.0, wall.ranges_m))
+    hover, empty = ScanFreshness(), ScanFreshness()
+    for k in range(100):  # 5 s at 20 Hz
+        t = 100.0 + 0.05 * k
+        assert hover.fresh_since_s(ScanReading(wall, k, t), 0.01 * (k % 3), 0.0) == t
+        assert empty.fresh_since_s(ScanReading(empty_scan(), k, t), 0.2 * k, 0.0) == t
+    moving = ScanFreshness()
+    ages = [
+        101.0 - moving.fresh_since_s(ScanReading(wall, k, 100.0 + 0.05 * k), 0.2 * k, 0.0)
+        for k in range(21)
+    ]
+    assert moving.frozen and ages[-1] == pytest.approx(1.0)  # counted from the first repeat
