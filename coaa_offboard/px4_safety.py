@@ -26,6 +26,7 @@ FAILSAFE_PARAMS: tuple[str, ...] = (
     "COM_RC_IN_MODE",
     "GF_ACTION",
     "GF_PREDICT",
+    "COM_LOW_BAT_ACT",
 )
 """The parameters read at PREFLIGHT."""
 
@@ -179,6 +180,13 @@ def assess(values: Mapping[str, float | None]) -> FailsafeAssessment:
             "GF_ACTION = 5 (Land): PX4 holds 5 s, then lands where the breach left the vehicle, "
             "outside the fence (measured on PX4 SITL: 3.9 m outside); Hold (2) keeps it there "
             "in the air"
+        )
+    low = got["COM_LOW_BAT_ACT"]
+    if low is not None and math.isfinite(low) and int(low) == 3:
+        notes.append(
+            "COM_LOW_BAT_ACT = 3 (Return at the critical level): PX4 would climb to "
+            "RTL_RETURN_ALT and fly straight home (PX4 SITL's own startup sets it; measured: "
+            "a 14.4 m climb); 2 (Land) lands where the vehicle is"
         )
     predict = got["GF_PREDICT"]
     if predict is not None and math.isfinite(predict) and int(predict) == 1:

@@ -88,4 +88,6 @@ def test_geofence_prediction_and_land_action_are_noted() -> None:
     assert report.ok  # notes, not refusals: the app's own fence holds first
     assert any("GF_PREDICT = 1" in n and "12.6 m" in n for n in report.notes)
     assert any("GF_ACTION = 5 (Land)" in n for n in report.notes)
-    assert not assess({**values, "GF_PREDICT": 0, "GF_ACTION": 2}).notes
+    assert not assess({**values, "GF_PREDICT": 0, "GF_ACTION": 2, "COM_LOW_BAT_ACT": 0}).notes
+    low = assess({**values, "GF_PREDICT": 0, "GF_ACTION": 2, "COM_LOW_BAT_ACT": 3})
+    assert low.ok and any("COM_LOW_BAT_ACT = 3" in n for n in low.notes)

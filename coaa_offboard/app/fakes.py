@@ -94,6 +94,7 @@ class FakeAutopilot:
             "COM_OF_LOSS_T": 1.0,
             "COM_RC_IN_MODE": 1,
             "GF_PREDICT": 0,
+            "COM_LOW_BAT_ACT": 0,
             **RECOMMENDED_PX4_PARAMS,
         }
         if self.faults.disarmed_in_offboard:

@@ -75,15 +75,22 @@ OBSTACLE_NE_M = (70.0, 0.5, 1.5)
 fly into it."""
 
 
-def open_world(north_m: float = 130.0, east_m: float = 30.0) -> World:
-    """A flat world from (-15, -15) [m], 0.25 m cells, with the disc :data:`OBSTACLE_NE_M`."""
+def open_world(north_m: float = 130.0, east_m: float = 30.0, posts: bool = False) -> World:
+    """A flat world from (-15, -15) [m], 0.25 m cells, with the disc :data:`OBSTACLE_NE_M`;
+    ``posts``: and two rows of 0.3 m posts 5 m either side of the route, every 8 m (an
+    estate's trunks: the rangefinder always has returns)."""
     res = 0.25
     spec = GridSpec(-15.0, -15.0, res, int((north_m + 30) / res), int((east_m + 30) / res))
     ii, jj = np.meshgrid(np.arange(spec.n_rows), np.arange(spec.n_cols), indexing="ij")
     n, e = spec.cell_to_world(ii, jj)
     dn, de, r = OBSTACLE_NE_M
     blocked = np.hypot(n - dn, e - de) <= r
-    return World("faults-open", spec, blocked, (0.0, 0.0), (north_m - 10.0, 0.0))
+    if posts:
+        for pn in np.arange(6.0, north_m - 20.0, 8.0):
+            for pe in (-5.0, 5.0):
+                blocked |= np.hypot(n - pn, e - pe) <= 0.3
+    name = "faults-posts" if posts else "faults-open"
+    return World(name, spec, blocked, (0.0, 0.0), (north_m - 10.0, 0.0))
 
 
 FENCE_NE_M = (
@@ -587,6 +594,8 @@ class Scenario:
     hang_planner: bool = False
     geofence: bool = False
     north_m: float = 110.0
+    posts: bool = False
+    """Fly between rows of posts (:func:`open_world`)."""
 
 
 def _deny(stack: Any) -> None:
@@ -617,7 +626,9 @@ SCENARIOS: dict[str, Scenario] = {
         Scenario("gps-lost", _gps_lost),
         Scenario("rangefinder-silent", _bind(_rangefinder, "silent")),
         Scenario("rangefinder-garbage", _bind(_rangefinder, "garbage")),
-        Scenario("rangefinder-frozen", _bind(_rangefinder, "frozen")),
+        # Frozen in open ground, a scan with no return looks the same from anywhere: between
+        # posts, as in an estate, the repeat is told by its content.
+        Scenario("rangefinder-frozen", _bind(_rangefinder, "frozen"), posts=True),
         Scenario("planner-freeze", _planner_freeze, hang_planner=True),
         Scenario("event-loop-freeze", _loop_freeze),
         Scenario("app-sigkill", signal_name="SIGKILL"),
@@ -691,7 +702,7 @@ def _run_in_process_row(sc: Scenario, log_dir: Path) -> FaultRow:
     mission = parse_mission_yaml(
         mission_yaml(north_m=sc.north_m, geofence=sc.geofence), "faults.yaml"
     )
-    world = open_world()
+    world = open_world(posts=sc.posts)
     marks = Marks()
     box: dict[str, Any] = {}
 
@@ -768,7 +779,7 @@ def _run_child_row(sc: Scenario, log_dir: Path) -> FaultRow:
     text = mission_yaml(north_m=sc.north_m)
     mission = parse_mission_yaml(text, "faults.yaml")
     (log_dir / "mission.yaml").write_text(text)
-    world = open_world()
+    world = open_world(posts=sc.posts)
     marks = Marks(detected_by_px4=sc.signal_name == "SIGKILL")
     app_dir = log_dir / "app"
     with _stack(mission, world) as stack:

@@ -257,7 +257,7 @@ def run_sitl_row(name: str, log_dir: Path, build: Any, ports: Any) -> FaultRow:
     text = mission_yaml(north_m=sc.north_m, geofence=sc.geofence)
     (log_dir / "mission.yaml").write_text(text)
     mission = parse_mission_yaml(text, "faults.yaml")
-    world = open_world()
+    world = open_world(posts=sc.posts)
     params = flight_params(mission)
     if name == "battery-emergency":
         params["SYS_FAILURE_EN"] = 1.0
