@@ -107,6 +107,8 @@ def _app_main(argv: Sequence[str]) -> int:
         sys.stdout.flush()
         out["py_threads"] = sorted(t.name for t in threading.enumerate())
         out["zenoh_sessions_alive"] = _alive_sessions()
+        out["py_allocated_blocks"] = sys.getallocatedblocks()
+        out["py_objects_by_type"] = _objects_by_type()
         reply.write(json.dumps(out) + "\n")
         reply.flush()
     return 0
@@ -123,6 +125,14 @@ def _alive_sessions() -> int:
     if os.environ.get("COAA_SOAK_REFERRERS") and sessions:
         _print_referrers(sessions[0])
     return len(sessions)
+
+
+def _objects_by_type(top: int = 40) -> dict[str, int]:
+    """The ``top`` most common types among the objects the garbage collector tracks."""
+    import gc
+
+    counts = collections.Counter(type(o).__name__ for o in gc.get_objects())
+    return dict(counts.most_common(top))
 
 
 def _print_referrers(obj: object, depth: int = 4) -> None:
@@ -186,6 +196,32 @@ def thread_names(pid: int) -> collections.Counter[str]:
         for tid in os.listdir(f"/proc/{pid}/task"):
             with contextlib.suppress(OSError):
                 out[Path(f"/proc/{pid}/task/{tid}/comm").read_text().strip()] += 1
+    return out
+
+
+def mapped_rss_kb(pid: int) -> dict[str, int]:
+    """Resident memory of ``pid`` by kind of mapping [kB]: ``shm`` (``/dev/shm``, Zenoh's
+    shared-memory segments), ``file`` (other files: libraries), ``anon`` (heap, stacks,
+    anonymous maps), from ``/proc/<pid>/smaps``; empty if it is gone."""
+    out = {"shm": 0, "file": 0, "anon": 0}
+    kind = "anon"
+    try:
+        lines = Path(f"/proc/{pid}/smaps").read_text().splitlines()
+    except (FileNotFoundError, ProcessLookupError):
+        return {}
+    for line in lines:
+        head = line.split(maxsplit=5)
+        if head and "-" in head[0] and len(head) >= 5:  # a mapping's header line
+            path = head[5] if len(head) > 5 else ""
+            kind = (
+                "shm"
+                if path.startswith("/dev/shm/")
+                else "file"
+                if path.startswith("/")
+                else "anon"
+            )
+        elif line.startswith("Rss:"):
+            out[kind] += int(line.split()[1])
     return out
 
 
@@ -276,6 +312,7 @@ def resource_figures(samples: Sequence[ProcSample]) -> dict[str, Any]:
             "fit_samples": len(fit),
             "fit_span_min": round((fit[-1].t_s - fit[0].t_s) / 60.0, 2) if fit else None,
             "max": mb(max(s.rss_kb for s in samples)) if samples else None,
+            "between_missions": [mb(s.rss_kb) for s in between],
         },
     }
     for name in ("fds", "threads"):
@@ -399,6 +436,8 @@ def run_soak(
     window: tuple[float, float] = (t_start, t_start)
     empty: collections.Counter[str] = collections.Counter()
     first_detail = last_detail = (empty, empty)
+    first_objects: dict[str, int] = {}
+    last_objects: dict[str, int] = {}
     with fleet_bench._router() as (_router_session, endpoint):
         zconf = fleet_bench._client_config(workdir / "zenoh-client.json5", endpoint)
         if zenoh_shm is not None:
@@ -448,9 +487,13 @@ def run_soak(
                 sampler.mission = k + 1
                 sampler.take(between=True)
                 detail = (open_files(app.proc.pid), thread_names(app.proc.pid))
+                mapped = mapped_rss_kb(app.proc.pid)
+                objects = {} if reply is None else dict(reply.get("py_objects_by_type") or {})
                 if k == 0:
                     first_detail = detail
+                    first_objects = objects
                 last_detail = detail
+                last_objects = objects
                 cmd, facts = follow_commands(mdir / "log" / "flight.jsonl")
                 commands.append(cmd)
                 summary: dict[str, Any] = {}
@@ -468,6 +511,10 @@ def run_soak(
                         "flight_time_s": summary.get("flight_time_s"),
                         "setpoints_follow": len(cmd),
                         "setpoint_p99_ms": summary.get("setpoint_interval", {}).get("p99_ms"),
+                        "rss_kb_after": mapped,
+                        "py_allocated_blocks_after": None
+                        if reply is None
+                        else reply.get("py_allocated_blocks"),
                         "py_threads_after": None if reply is None else reply.get("py_threads"),
                         "zenoh_sessions_alive_after": None
                         if reply is None
@@ -512,6 +559,15 @@ def run_soak(
             # What the app held after the last mission and not after the first.
             "fds_added": counter_diff(first_detail[0], last_detail[0]),
             "threads_added": counter_diff(first_detail[1], last_detail[1]),
+            # Python objects (gc-tracked, the most common types) after the last mission
+            # minus after the first: a Python-level leak shows here, a native one does not.
+            "py_objects_added": {
+                k: v
+                for k, v in sorted(
+                    counter_diff(first_objects, last_objects).items(), key=lambda kv: -kv[1]
+                )
+                if v > 0
+            },
             "open_files_after_first_mission": dict(first_detail[0]),
             "threads_after_first_mission": dict(first_detail[1]),
         },
