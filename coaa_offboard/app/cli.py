@@ -43,6 +43,7 @@ from coaa_offboard.app.executor import (
 )
 from coaa_offboard.app.flightlog import FlightLog, tick_stats_ms
 from coaa_offboard.app.geofence import geofence_from_fence
+from coaa_offboard.app.guardian import Guardian
 from coaa_offboard.app.home import MissionPlacement
 from coaa_offboard.app.protocols import PlannerLike
 from coaa_offboard.errors import ConfigError
@@ -68,6 +69,7 @@ class FlyOptions:
     log_dir: Path | None = None
     rate_hz: float = 20.0
     progress: bool = True
+    guardian: bool = True
     sim_ready_after_s: float = 2.0
     ignore_home_mismatch: bool = False
     """Fly a geodetic mission even when its ``home`` is far from the vehicle's."""
@@ -182,6 +184,12 @@ async def run_flight(
         connect_url = opts.connect_url
         settings = ZenohSettings(config_file=opts.zenoh_config)
     config = executor_config(mission, opts, connect_url)
+    guardian: Guardian | None = None
+    if opts.guardian and sim_stack is None and autopilot is None:
+        # Before the executor connects (it probes the autopilot's address on the app's
+        # port) and arms: stops the vehicle if this process dies or freezes.
+        log_dir.mkdir(parents=True, exist_ok=True)
+        guardian = Guardian.start(connect_url, log_path=log_dir / "guardian.jsonl")
 
     def build_planner(origin: VehicleHome | GeoPoint | None) -> PlannerLike:
         built: PlannerLike = make_mission_planner(mission, opts.rate_hz, origin=origin)
@@ -225,6 +233,7 @@ async def run_flight(
                 config,
                 recorder=recorders,
                 placement=placement,
+                guardian=None if guardian is None else guardian.writer,
                 geofence=lambda home: geofence_from_fence(
                     mission.fence(home if mission.frame == "geodetic" else None), home
                 ),
@@ -269,6 +278,8 @@ async def run_flight(
                 executor.close()  # the watchdog holds until here if the hand-over failed
                 with contextlib.suppress(Exception):
                     await executor.autopilot.close()
+                if guardian is not None:  # after the link: a hand-over needs its port
+                    guardian.stop()
         extra: dict[str, Any] = {
             "mission": mission.name,
             "vehicle": vehicle,
@@ -339,6 +350,12 @@ def build_parser() -> argparse.ArgumentParser:
         "--rate-hz", type=float, default=20.0, help="control loop rate, 1-50 (default 20)"
     )
     ap.add_argument("--no-progress", action="store_true", help="no live progress line")
+    ap.add_argument(
+        "--no-guardian",
+        action="store_true",
+        help="no guardian process (docs/guardian.md): if coaa-fly dies or freezes, only "
+        "PX4's own offboard-loss failsafe stops the vehicle",
+    )
     ap.add_argument(
         "--ignore-home-mismatch",
         action="store_true",
@@ -415,6 +432,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         log_dir=args.log_dir,
         rate_hz=args.rate_hz,
         progress=not args.no_progress,
+        guardian=not args.no_guardian,
         ignore_home_mismatch=args.ignore_home_mismatch,
         allow_unsafe_failsafe=args.allow_unsafe_failsafe,
     )

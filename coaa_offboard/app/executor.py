@@ -41,6 +41,7 @@ import numpy as np
 
 from coaa_offboard.app.autopilot import Autopilot, Mode, Telemetry
 from coaa_offboard.app.geofence import GeofenceUpload
+from coaa_offboard.app.guardian import HeartbeatWriter
 from coaa_offboard.app.home import HomeUsed
 from coaa_offboard.app.protocols import PlannerLike
 from coaa_offboard.app.setpoints import (
@@ -642,8 +643,10 @@ class Executor:
         watchdog_clock: Callable[[], float] = time.monotonic,
         placement: MissionPlacement | None = None,
         geofence: Callable[[VehicleHome], GeofenceUpload] | None = None,
+        guardian: HeartbeatWriter | None = None,
     ) -> None:
         self.autopilot = autopilot
+        self.guardian = guardian
         self.placement = placement
         self.geofence = geofence
         self.home_used: HomeUsed | None = None
@@ -900,6 +903,9 @@ class Executor:
         self._enter(State.CONNECT)
         async with self._step_timeout(cfg.connect_timeout_s + 5.0, "connect"):
             await self.autopilot.connect(cfg.connect_url, cfg.connect_timeout_s)
+            system_id = getattr(self.autopilot, "system_id", None)
+            if self.guardian is not None and system_id:
+                self.guardian.set_target(system_id)
         self._tasks.append(tg.create_task(self.autopilot.run_telemetry(), name="telemetry"))
 
         self._enter(State.PREFLIGHT)
@@ -943,6 +949,8 @@ class Executor:
         action."""
         cfg = self.config
         await self._settle(self.autopilot.telemetry(), "done")
+        if self.guardian is not None:
+            self.guardian.switching()
         await self.autopilot.hold()
         self._handed_over()
         if action == "hold":
@@ -1130,6 +1138,16 @@ class Executor:
     def _send_now(self, sp: OffboardSetpoint) -> None:
         """Send a fresh command and feed the watchdog (no await: nothing can run between)."""
         self.autopilot.send_setpoint_nowait(sp)
+        if self.guardian is not None:
+            tel = self.autopilot.telemetry()
+            self.guardian.beat(
+                tel.position_ned_m,
+                tel.velocity_ned_m_s,
+                position_s=tel.updated_s,
+                yaw_deg=sp.yaw_deg,
+                down_setpoint_m=sp.position_ned_m[2],
+                commanding=self._commanding,
+            )
         self._last_sp = sp
         now = self.clock.now()
         if self.watchdog is not None:
@@ -1425,6 +1443,8 @@ class Executor:
         will not arm again."""
         try:
             async with asyncio.timeout(3.0):
+                if self.guardian is not None:
+                    self.guardian.switching()
                 await self.autopilot.hold()
                 self._handed_over()
                 if action == "land":
@@ -1440,6 +1460,8 @@ class Executor:
         self._commanding = False
         if self.watchdog is not None:
             self.watchdog.disarm()
+        if self.guardian is not None:
+            self.guardian.release()
 
     async def _settle(self, tel: Telemetry, why: str) -> bool:
         """Brake to rest with :class:`~coaa_offboard.core.setpoints.BrakeShaper` setpoints
