@@ -105,6 +105,10 @@ def _app_main(argv: Sequence[str]) -> int:
         except Exception as exc:  # reported to the bench, which counts the mission as failed
             out = {"exit_code": None, "error": f"{type(exc).__name__}: {exc}"}
         sys.stdout.flush()
+        if os.environ.get("COAA_SOAK_GC"):  # diagnosis: a full collection after each flight
+            import gc
+
+            out["gc_collected"] = gc.collect()
         out["py_threads"] = sorted(t.name for t in threading.enumerate())
         out["zenoh_sessions_alive"] = _alive_sessions()
         out["py_allocated_blocks"] = sys.getallocatedblocks()
