@@ -19,6 +19,7 @@ import argparse
 import asyncio
 import contextlib
 import dataclasses
+import gc
 import logging
 import math
 import signal
@@ -168,7 +169,11 @@ async def run_flight(
     )
     from coaa_offboard.zenoh_io.bridge import ScanBridge
     from coaa_offboard.zenoh_io.config import ZenohSettings, open_session
-    from coaa_offboard.zenoh_io.telemetry import StatusQueryable, TelemetryPublisher
+    from coaa_offboard.zenoh_io.telemetry import (
+        StatusQueryable,
+        TelemetryPublisher,
+        bad_scan_reporter,
+    )
 
     mission = with_vehicle(mission, opts.vehicle_id)
     vehicle = mission.sensor.vehicle_id
@@ -217,6 +222,15 @@ async def run_flight(
         ):
             zenoh_rec = ZenohRecorder(publisher, [(w.north_m, w.east_m) for w in planner.mission])
             recorders = TeeRecorder(flight_log, zenoh_rec)
+
+            # The first bad scan of each kind: a bad_scan event, one terminal line (from
+            # Zenoh's thread: not into flight.jsonl, which the loop writes; the counts go
+            # into summary.json).
+            bridge.add_bad_kind_listener(
+                bad_scan_reporter(
+                    publisher, lambda line: print(f"coaa-fly: {line}", file=sys.stderr)
+                )
+            )
             flight_log.event(
                 time.monotonic(),
                 "flight_start",
@@ -288,6 +302,7 @@ async def run_flight(
             "tick_timing": tick_stats_ms(executor.tick_trace),
             "telemetry": dataclasses.asdict(publisher.stats()),
             "log_complete": all(name != "FlightLog" for name, _ in recorders.errors),
+            "bad_scans": bridge.bad_scan_counts(),
         }
         for name, exc in recorders.errors:
             extra.setdefault("recorder_errors", {})[name] = f"{type(exc).__name__}: {exc}"
@@ -307,6 +322,10 @@ async def run_flight(
         planner = executor.planner  # a geodetic mission's, placed about the vehicle's home
         waypoints = [(w.north_m, w.east_m) for w in planner.mission]
         paths = flight_log.write_outputs(summary, planner.grid, waypoints)
+    # A flight leaves reference cycles (its Zenoh session, the map figure) that Python's
+    # collector reaches late in a big heap; a process that flies again (the soak bench)
+    # would hold each flight's session and its /dev/shm segment until then.
+    gc.collect()
     if result.ok:
         code = EXIT_OK
     elif result.exit_reason == "interrupted":
@@ -479,6 +498,12 @@ def main(argv: Sequence[str] | None = None) -> int:
         + (
             f", collisions {s['collisions']}, min clearance {s['min_clearance_m']} m"
             if "collisions" in s
+            else ""
+        )
+        + (
+            "\n  bad scans dropped: "
+            + ", ".join(f"{k} {n}" for k, n in s["bad_scans"].items() if n)
+            if any(s.get("bad_scans", {}).values())
             else ""
         )
         + (f"\n  {s['home']['text']}" if "home" in s else "")

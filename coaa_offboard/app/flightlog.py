@@ -256,11 +256,11 @@ def plot_learned_map(
     waypoints_ne_m: list[tuple[float, float]],
     out_png: Path,
 ) -> None:
-    """The learned map (occupied black, free white, unknown grey) with path and waypoints."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    """The learned map (occupied black, free white, unknown grey) with path and waypoints.
+    Drawn on a bare :class:`~matplotlib.figure.Figure` (no pyplot): pyplot's figure manager
+    and callbacks kept each flight's figure alive in a long-lived process (the soak bench)."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
 
     spec = grid.spec
     img = np.full(spec.shape, 0.75)
@@ -268,7 +268,9 @@ def plot_learned_map(
     img[grid.occupied] = 0.0
     e0, n0 = spec.origin_e_m, spec.origin_n_m
     extent = (e0, e0 + spec.n_cols * spec.resolution_m, n0, n0 + spec.n_rows * spec.resolution_m)
-    fig, ax = plt.subplots(figsize=(7, 7))
+    fig = Figure(figsize=(7, 7))
+    FigureCanvasAgg(fig)
+    ax = fig.subplots()
     try:
         ax.imshow(img, origin="lower", extent=extent, cmap="gray", vmin=0, vmax=1)
         if path_ne_m:
@@ -285,7 +287,7 @@ def plot_learned_map(
         ax.set_title("learned map and flown path")
         fig.savefig(out_png, dpi=110, bbox_inches="tight")
     finally:
-        plt.close(fig)
+        fig.clear()
 
 
 def _summary_fields(

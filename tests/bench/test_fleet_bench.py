@@ -22,6 +22,20 @@ from hypothesis import strategies as st
 
 from coaa_offboard.bench import fleet_bench
 
+_BEFORE: set[int] = set()
+
+
+@pytest.fixture(autouse=True)
+def _children_before() -> None:
+    """This process's children before the test: helpers other tests leave running for the
+    session (multiprocessing's resource tracker after a spawned pool) are not this test's."""
+    _BEFORE.clear()
+    _BEFORE.update(_children_of(os.getpid()))
+
+
+def _new_children() -> list[int]:
+    return sorted(set(_children_of(os.getpid())) - _BEFORE)
+
 
 def _children_of(pid: int) -> list[int]:
     out = []
@@ -209,7 +223,7 @@ def test_canary_process_starts_samples_and_stops(tmp_path: Path) -> None:
     for a, b in got["gaps"]:
         assert start["t_s"] <= a < b <= end["t_s"] and b - a > start["threshold_s"]
     assert not _alive(canary.proc.pid)
-    assert _children_of(os.getpid()) == []
+    assert _new_children() == []
 
 
 def _cpus_allowed(pid: int) -> str:
@@ -238,14 +252,14 @@ def test_pinned_canaries_run_each_on_its_cpu(tmp_path: Path) -> None:
         assert got["end"]["samples"] > 50
         for a, b in got["gaps"]:
             assert got["start"]["t_s"] <= a < b <= got["end"]["t_s"]
-    assert _children_of(os.getpid()) == []
+    assert _new_children() == []
 
 
 def test_a_canary_that_cannot_be_pinned_stops_them_all(tmp_path: Path) -> None:
     bad = (os.cpu_count() or 1) + 1000  # no such CPU: sched_setaffinity fails
     with pytest.raises(RuntimeError, match=f"CPU {bad}.*cannot pin"):
         fleet_bench.start_canaries(tmp_path, 30.0, [0, bad])
-    assert _children_of(os.getpid()) == []
+    assert _new_children() == []
 
 
 def test_machine_cpu_counts_steal_as_busy_and_reports_it() -> None:
@@ -358,7 +372,7 @@ def test_fleet_one_vehicle(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -
     assert (tmp_path / "fleet" / "n1" / "uav0" / "log" / "summary.json").is_file()
 
     assert not any(_alive(pid) for pid in v["pids"].values())
-    assert _children_of(os.getpid()) == []
+    assert _new_children() == []
 
 
 MISSIONS = Path(__file__).resolve().parents[2] / "missions"
