@@ -87,6 +87,9 @@ def test_bad_options_exit_2(tmp_path: Path, capsys: pytest.CaptureFixture[str]) 
 
 
 def test_soak_for_about_a_minute(tmp_path: Path) -> None:
+    # Children other tests leave for the session (multiprocessing's resource tracker after a
+    # spawned pool) are not this run's.
+    before = set(_children_of(os.getpid()))
     out = soak_bench.run_soak(
         minutes=1.0, mission=_short_mission(tmp_path), workdir=tmp_path, sample_s=1.0
     )
@@ -122,4 +125,4 @@ def test_soak_for_about_a_minute(tmp_path: Path) -> None:
     assert out["misses_host"] + out["misses_app"] == out["deadline_misses"]
     assert set(out["goals"]) == {"rss_growth_mb", "fd_leak", "thread_leak", "app_deadline_misses"}
     # Nothing left running.
-    assert _children_of(os.getpid()) == []
+    assert set(_children_of(os.getpid())) - before == set()
