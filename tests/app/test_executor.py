@@ -20,6 +20,7 @@ from coaa_offboard.app.executor import (
     make_mission_planner,
 )
 from coaa_offboard.app.fakes import FakeAutopilot, FakeClock, FakeFaults, FakeScans
+from coaa_offboard.bench.faults_bench import HangingPlanner as _HangingPlanner
 from coaa_offboard.core.planner import PlannerMode, PlannerOutput, VehicleState2D
 
 WAYPOINTS = "  - {north_m: 15.0, east_m: 0.0}\n  - {north_m: 15.0, east_m: 10.0}"
@@ -259,30 +260,6 @@ def test_takeoff_waits_for_the_altitude_climbed_in_hold() -> None:
     result, _, _ = _fly(FakeFaults(takeoff_short_m=0.8), during=watch)
     assert result.ok, result.message
     assert seen["alt"] >= 2.5 - 0.3  # not the 1.7 m where TAKEOFF ended
-
-
-class _HangingPlanner:
-    """Delegates to the real planner; ``step`` blocks while ``hang`` is set."""
-
-    def __init__(self, inner: Any) -> None:
-        self._inner = inner
-        self.hang = threading.Event()
-        self.release = threading.Event()
-
-    def __getattr__(self, name: str) -> Any:
-        return getattr(self._inner, name)
-
-    @property
-    def done(self) -> bool:
-        return bool(self._inner.done)
-
-    def step(
-        self, state: VehicleState2D, scan: Any, now_s: float, scan_pose: Any = None
-    ) -> PlannerOutput:
-        if self.hang.is_set():
-            self.release.wait(10.0)
-        out: PlannerOutput = self._inner.step(state, scan, now_s, scan_pose)
-        return out
 
 
 def test_planner_hang_holds_position_then_aborts() -> None:
