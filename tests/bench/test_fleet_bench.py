@@ -19,6 +19,7 @@ import pytest
 import yaml
 from hypothesis import given
 from hypothesis import strategies as st
+from procs import children_of
 
 from coaa_offboard.bench import fleet_bench
 
@@ -30,23 +31,11 @@ def _children_before() -> None:
     """This process's children before the test: helpers other tests leave running for the
     session (multiprocessing's resource tracker after a spawned pool) are not this test's."""
     _BEFORE.clear()
-    _BEFORE.update(_children_of(os.getpid()))
+    _BEFORE.update(children_of(os.getpid()))
 
 
 def _new_children() -> list[int]:
-    return sorted(set(_children_of(os.getpid())) - _BEFORE)
-
-
-def _children_of(pid: int) -> list[int]:
-    out = []
-    for stat in Path("/proc").glob("[0-9]*/stat"):
-        try:
-            text = stat.read_text()
-        except OSError:
-            continue
-        if int(text[text.rindex(")") + 2 :].split()[1]) == pid:
-            out.append(int(stat.parent.name))
-    return out
+    return sorted(set(children_of(os.getpid())) - _BEFORE)
 
 
 def _alive(pid: int) -> bool:

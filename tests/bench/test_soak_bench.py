@@ -16,22 +16,11 @@ from pathlib import Path
 
 import pytest
 import yaml
+from procs import children_of
 
 from coaa_offboard.bench import soak_bench
 
 MISSIONS = Path(__file__).resolve().parents[2] / "missions"
-
-
-def _children_of(pid: int) -> list[int]:
-    out = []
-    for stat in Path("/proc").glob("[0-9]*/stat"):
-        try:
-            text = stat.read_text()
-        except OSError:
-            continue
-        if int(text[text.rindex(")") + 2 :].split()[1]) == pid:
-            out.append(int(stat.parent.name))
-    return out
 
 
 def _short_mission(tmp_path: Path) -> Path:
@@ -89,7 +78,7 @@ def test_bad_options_exit_2(tmp_path: Path, capsys: pytest.CaptureFixture[str]) 
 def test_soak_for_about_a_minute(tmp_path: Path) -> None:
     # Children other tests leave for the session (multiprocessing's resource tracker after a
     # spawned pool) are not this run's.
-    before = set(_children_of(os.getpid()))
+    before = set(children_of(os.getpid()))
     out = soak_bench.run_soak(
         minutes=1.0, mission=_short_mission(tmp_path), workdir=tmp_path, sample_s=1.0
     )
@@ -125,4 +114,4 @@ def test_soak_for_about_a_minute(tmp_path: Path) -> None:
     assert out["misses_host"] + out["misses_app"] == out["deadline_misses"]
     assert set(out["goals"]) == {"rss_growth_mb", "fd_leak", "thread_leak", "app_deadline_misses"}
     # Nothing left running.
-    assert set(_children_of(os.getpid())) - before == set()
+    assert set(children_of(os.getpid())) - before == set()
